@@ -1,0 +1,32 @@
+"""jaxquat: differentiable 3D rotations for JAX.
+
+Quaternions are plain `(..., 4)` arrays, scalar-first `[w, x, y, z]`, Hamilton product,
+active rotations (`rotate(q, v) = q v q⁻¹`); `q` and `-q` are the same orientation.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from ._algebra import (
+    angle as angle,
+    angle_between as angle_between,
+    canonicalize as canonicalize,
+    conjugate as conjugate,
+    difference as difference,
+    dot as dot,
+    from_axis_angle as from_axis_angle,
+    identity as identity,
+    inverse as inverse,
+    multiply as multiply,
+    norm as norm,
+    normalize as normalize,
+    rotate as rotate,
+    to_axis_angle as to_axis_angle,
+)
+from ._explog import exp as exp, log as log, power as power
+from ._matrix import to_matrix as to_matrix
+from ._slerp import slerp as slerp
+
+try:
+    __version__ = version("jaxquat")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0.0.0+unknown"

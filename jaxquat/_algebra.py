@@ -1,0 +1,268 @@
+"""Quaternion algebra: products, inverses, rotation of points, distances.
+
+Quaternions are `(..., 4)` arrays, scalar-first `[w, x, y, z]`, Hamilton convention
+(`i j = k`), acting on points actively: `rotate(q, p) = q [0, p] q^-1`.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from . import _components as C
+from ._safe import atan_ratio, sqrt0
+from ._shapes import as_floats, float_dtype, prepare, quats
+
+Quat = Float[Array, "*batch 4"]
+Vec3 = Float[Array, "*batch 3"]
+Scalar = Float[Array, "*batch"]
+
+
+def identity(shape: tuple[int, ...] = (), dtype=None) -> Quat:
+    """The identity rotation `[1, 0, 0, 0]`, broadcast to `shape + (4,)`.
+
+    Args:
+        shape: leading (batch) shape.
+        dtype: floating dtype; the default float dtype when None.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> jq.identity((2,)).shape
+        (2, 4)
+    """
+    dtype = float_dtype(0.0) if dtype is None else dtype
+    one = jnp.array([1, 0, 0, 0], dtype=dtype)
+    return jnp.broadcast_to(one, tuple(shape) + (4,))
+
+
+def norm(q: ArrayLike) -> Scalar:
+    """Euclidean norm `sqrt(w² + x² + y² + z²)`, shape `(...)`.
+
+    The gradient at the zero quaternion is 0 (the minimal-norm subgradient), not NaN.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> print(jq.norm([1.0, 2.0, 2.0, 4.0]))
+        5.0
+    """
+    q = quats("norm", q=q)
+    return sqrt0(C.sumsq(*C.unstack(q)))
+
+
+def normalize(q: ArrayLike) -> Quat:
+    """Unit quaternion `q / ‖q‖`, shape `(..., 4)`. The zero quaternion gives NaN (policy).
+
+    Example:
+        >>> import jaxquat as jq
+        >>> print(jq.normalize([0.0, 0.0, 0.0, 2.0]))
+        [0. 0. 0. 1.]
+    """
+    q = quats("normalize", q=q)
+    return q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
+
+
+def conjugate(q: ArrayLike) -> Quat:
+    """Conjugate `q* = [w, -x, -y, -z]`, shape `(..., 4)`.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> print(jq.conjugate([1.0, 2.0, 3.0, 4.0]))
+        [ 1. -2. -3. -4.]
+    """
+    q = quats("conjugate", q=q)
+    w, x, y, z = C.unstack(q)
+    return C.stack(w, -x, -y, -z)
+
+
+def inverse(q: ArrayLike) -> Quat:
+    """True multiplicative inverse `q⁻¹ = q* / ‖q‖²`, shape `(..., 4)`.
+
+    Valid for every non-zero `q`, unit or not: `multiply(q, inverse(q)) == identity()`.
+    (The design notes misprint this as `q*/‖q‖`, which is the inverse only for unit q.)
+    The zero quaternion gives NaN (policy).
+
+    Example:
+        >>> import jaxquat as jq
+        >>> print(jq.inverse([0.0, 0.0, 0.0, 2.0]))
+        [ 0.  0.  0. -0.5]
+    """
+    q = quats("inverse", q=q)
+    return conjugate(q) / jnp.sum(q * q, axis=-1, keepdims=True)
+
+
+def multiply(a: ArrayLike, b: ArrayLike) -> Quat:
+    """Hamilton product `a b`, shape `broadcast(a, b)`.
+
+    `[aw bw - a·b, aw b + bw a + a × b]` for `a = [aw, a]`, `b = [bw, b]`.  Rotating by `b`
+    after `a` is `multiply(b, a)`.  `‖a b‖ = ‖a‖ ‖b‖`.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> i, j = [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]
+        >>> print(jq.multiply(i, j))  # i j = k
+        [0. 0. 0. 1.]
+    """
+    a, b = quats("multiply", a=a, b=b)
+    return C.stack(*C.hamilton(C.unstack(a), C.unstack(b)))
+
+
+def dot(a: ArrayLike, b: ArrayLike) -> Scalar:
+    """4D dot product `aw bw + ax bx + ay by + az bz`, shape `broadcast(a, b)[:-1]`.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> print(jq.dot([1.0, 2.0, 0.0, 0.0], [3.0, 4.0, 5.0, 6.0]))
+        11.0
+    """
+    a, b = quats("dot", a=a, b=b)
+    return jnp.sum(a * b, axis=-1)
+
+
+def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
+    """Rotate points actively: the vector part of `q [0, v] q⁻¹`, shape `broadcast(q, v)`.
+
+    Computed as `v + w t + u × t` with `t = 2 (u × v) / ‖q‖²` for `q = [w, u]`, which is
+    invariant to the scale of a non-zero `q` (the zero quaternion gives NaN). When a single
+    quaternion rotates a batch of points, the 3×3 matrix product `v Rᵀ` is used instead (faster).
+
+    Args:
+        q: `(..., 4)` quaternions.
+        v: `(..., 3)` points; leading axes broadcast against `q`'s.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> q = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi / 2)
+        >>> print(jq.rotate(q, [1.0, 0.0, 0.0]))  # x -> y about z
+        [0. 1. 0.]
+    """
+    if np.ndim(q) == 1 and np.ndim(v) > 1:
+        return _rotate_by_one(q, v)
+    q, v = prepare("rotate", q=(q, 4), v=(v, 3))
+    w, *u = C.unstack(q)
+    p = C.unstack(v)
+    scale = 2.0 / C.sumsq(w, *u)
+    t = tuple(scale * c for c in C.cross(u, p))
+    ut = C.cross(u, t)
+    return C.stack(*(pi + w * ti + ci for pi, ti, ci in zip(p, t, ut)))
+
+
+def _rotate_by_one(q, v):
+    """One rotation, many points: `v Rᵀ` (a 3×3 matrix product beats per-point quaternion work)."""
+    from ._matrix import to_matrix
+
+    q, v = as_floats(q, v)
+    q, v = quats("rotate", q=q), prepare("rotate", v=(v, 3))
+    return jnp.einsum("...j,ij->...i", v, to_matrix(q))
+
+
+def difference(a: ArrayLike, b: ArrayLike) -> Quat:
+    """Angular displacement `d = b a⁻¹`, the rotation with `d a = b`, shape `broadcast(a, b)`.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> a = jq.from_axis_angle([0.0, 0.0, 1.0], 0.25)
+        >>> b = jq.from_axis_angle([0.0, 0.0, 1.0], 1.0)
+        >>> print(jq.angle(jq.difference(a, b)))
+        0.75
+    """
+    a, b = quats("difference", a=a, b=b)
+    return multiply(b, inverse(a))
+
+
+def canonicalize(q: ArrayLike) -> Quat:
+    """The one of `q`, `-q` whose first non-zero component is positive (so `w ≥ 0`).
+
+    Both represent the same rotation; ties at `w = 0` are broken by x, then y, then z, so the
+    representative is unique.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> print(jq.canonicalize([-0.5, 0.5, -0.5, 0.5]))
+        [ 0.5 -0.5  0.5 -0.5]
+    """
+    q = quats("canonicalize", q=q)
+    w, x, y, z = C.unstack(q)
+    lead = jnp.where(w != 0, w, jnp.where(x != 0, x, jnp.where(y != 0, y, z)))
+    return jnp.where((lead < 0)[..., None], -q, q)
+
+
+def _half_angle(w, n2):
+    """`atan2(‖v‖, |w|)`, smooth in `(w, v)` away from 0 and with gradient 0 at the identity."""
+    aw = jnp.abs(w)
+    return sqrt0(n2) * atan_ratio(n2, aw)
+
+
+def angle(q: ArrayLike) -> Scalar:
+    """Rotation angle `θ = 2 atan2(‖v‖, |w|)` in `[0, π]`, shape `(...)`.
+
+    `q` and `-q` give the same angle; invariant to the scale of `q`. At the identity the angle
+    has a cone (like `|x|`); its gradient there is 0, the minimal-norm subgradient.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> print(jq.angle(jq.from_axis_angle([1.0, 0.0, 0.0], 3.0)))
+        3.0
+    """
+    q = quats("angle", q=q)
+    w, x, y, z = C.unstack(q)
+    return 2.0 * _half_angle(w, C.sumsq(x, y, z))
+
+
+def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
+    """Geodesic distance `angle(b a*)` between two orientations, in `[0, π]`, shape `(...)`.
+
+    Sign-invariant (`a` and `-a` are the same orientation) and scale-invariant. Its gradient is
+    finite at `a == b` (0 there), so it is safe as a loss at a perfect prediction.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> a = jq.from_axis_angle([0.0, 1.0, 0.0], 0.5)
+        >>> b = jq.from_axis_angle([0.0, 1.0, 0.0], -0.5)
+        >>> print(jq.angle_between(a, b))
+        1.0
+    """
+    a, b = quats("angle_between", a=a, b=b)
+    w, x, y, z = C.hamilton(C.unstack(b), C.unstack(conjugate(a)))
+    return 2.0 * _half_angle(w, C.sumsq(x, y, z))
+
+
+def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Quat:
+    """`[cos(θ/2), sin(θ/2) n̂]` with `n̂ = axis / ‖axis‖`, shape `broadcast(axis, angle)`.
+
+    Args:
+        axis: `(..., 3)` rotation axis, normalised inside (a zero axis gives NaN, by policy).
+        angle: `(...)` angle θ in radians, right-hand rule about the axis.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> print(jq.from_axis_angle([0.0, 0.0, 2.0], jnp.pi))
+        [0. 0. 0. 1.]
+    """
+    axis, angle = prepare("from_axis_angle", axis=(axis, 3), angle=(angle, ()))
+    unit = axis / jnp.sqrt(jnp.sum(axis * axis, axis=-1, keepdims=True))
+    half = 0.5 * angle
+    return C.stack(jnp.cos(half), *C.unstack(jnp.sin(half)[..., None] * unit))
+
+
+def to_axis_angle(q: ArrayLike) -> tuple[Vec3, Scalar]:
+    """`(axis, angle)` of the rotation: unit axis `(..., 3)`, angle `(...)` in `[0, π]`.
+
+    `q` is canonicalised to `w ≥ 0` first, so the angle is the shortest. At θ = 0 the axis is
+    undefined; `[1, 0, 0]` is returned there, with zero gradient. `axis * angle` (the rotation
+    vector) is smooth everywhere, including θ = 0.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> axis, angle = jq.to_axis_angle(jq.from_axis_angle([0.0, 3.0, 4.0], 0.5))
+        >>> print(axis.round(4), angle)
+        [0.  0.6 0.8] 0.5
+    """
+    q = quats("to_axis_angle", q=q)
+    w, x, y, z = C.unstack(q)
+    n2 = C.sumsq(x, y, z)
+    sign = jnp.where(w < 0, -1.0, 1.0).astype(q.dtype)
+    has_axis = n2 > 0
+    inv_n = 1.0 / jnp.sqrt(jnp.where(has_axis, n2, jnp.ones_like(n2)))
+    axis = C.stack(*(jnp.where(has_axis, sign * c * inv_n, d) for c, d in zip((x, y, z), (1, 0, 0))))
+    return axis, 2.0 * _half_angle(w, n2)

@@ -1,0 +1,47 @@
+"""Component-wise arithmetic: the layout trick that makes XLA:CPU fast.
+
+The public layout is `(..., 4)`.  Arithmetic written on slices such as `q[..., 1:]` with
+`jnp.cross` and `jnp.concatenate` defeats XLA:CPU's vectorisation; unstacking the components
+once, computing on whole `(...)` arrays, and stacking once at the end runs 2-4x faster
+(measured in `benchmarks/primitives.py`).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def unstack(x):
+    """Split the trailing axis into a tuple of `(...)` arrays."""
+    return tuple(x[..., i] for i in range(x.shape[-1]))
+
+
+def stack(*components):
+    """Inverse of `unstack`; broadcasts the components first."""
+    return jnp.stack(jnp.broadcast_arrays(*components), axis=-1)
+
+
+def hamilton(a, b):
+    """Hamilton product on component tuples `(w, x, y, z)`."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def cross(a, b):
+    """Cross product on component tuples `(x, y, z)`."""
+    ax, ay, az = a
+    bx, by, bz = b
+    return (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
+
+
+def sumsq(*components):
+    out = components[0] * components[0]
+    for c in components[1:]:
+        out = out + c * c
+    return out

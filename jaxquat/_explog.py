@@ -1,0 +1,85 @@
+"""Quaternion exponential, logarithm and power.
+
+For a unit quaternion `q = [cos α, sin α n̂]` (α = θ/2 is the *half* rotation angle),
+`log q = [0, α n̂]` and `exp [0, α n̂] = q`.  In general `exp [a, v] = e^a [cos‖v‖, sinc‖v‖ v]`
+and `log q = [ln‖q‖, atan2(‖v‖, w) v/‖v‖]`.  The removable singularity at `v = 0` is handled by
+`_safe` (series in `‖v‖²`), so first and second derivatives stay exact there.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import ArrayLike
+
+from . import _components as C
+from ._algebra import Quat
+from ._safe import atan_ratio, cos_sq, sinc_sq
+from ._shapes import prepare, quats
+
+
+def exp(p: ArrayLike) -> Quat:
+    """Quaternion exponential `exp [a, v] = e^a [cos‖v‖, sinc(‖v‖) v]`, shape `(..., 4)`.
+
+    Smooth everywhere; at `v = 0` (exactly, or 1e-12) the gradient and Hessian are exact
+    (Taylor series in `‖v‖²` below the switch threshold of `jaxquat._safe`).
+
+    Example:
+        >>> import jaxquat as jq, jax, jax.numpy as jnp
+        >>> print(jq.exp(jnp.array([0.0, jnp.pi / 2, 0.0, 0.0])))  # 180° about x
+        [0. 1. 0. 0.]
+        >>> jax.jacobian(jq.exp)(jnp.zeros(4))[1:, 1:]  # naive sin(‖v‖)/‖v‖ gives NaN here
+        Array([[1., 0., 0.],
+               [0., 1., 0.],
+               [0., 0., 1.]], dtype=float32)
+    """
+    p = quats("exp", p=p)
+    a, *v = C.unstack(p)
+    s = C.sumsq(*v)
+    scale = jnp.exp(a)
+    k = scale * sinc_sq(s)
+    return C.stack(scale * cos_sq(s), *(k * c for c in v))
+
+
+def log(q: ArrayLike) -> Quat:
+    """Quaternion logarithm `[ln‖q‖, atan2(‖v‖, w) v/‖v‖]`, shape `(..., 4)`.
+
+    For unit `q = [cos α, sin α n̂]` this is `[0, α n̂]` with α = θ/2 ∈ [0, π]: the principal
+    branch, so `exp(log q) == q` for every non-zero q. On the negative real axis
+    (`q = [-r, 0, 0, 0]`) the axis is undefined; the branch `[ln r, π, 0, 0]` is returned.
+    The zero quaternion gives NaN (policy). Smooth, with exact derivatives, at `v = 0`, `w > 0`.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> print(jq.log(jq.from_axis_angle([0.0, 1.0, 0.0], 1.0)))  # [0, θ/2 n̂]
+        [0.  0.  0.5 0. ]
+    """
+    q = quats("log", q=q)
+    w, *v = C.unstack(q)
+    n2 = C.sumsq(*v)
+    r2 = w * w + n2
+    k = atan_ratio(n2, w)
+    on_negative_axis = (n2 == 0) & (w < 0)
+    k = jnp.where(on_negative_axis, 0.0, k)
+    pi_x = jnp.where(on_negative_axis, jnp.pi, 0.0).astype(q.dtype)
+    out = C.stack(0.5 * jnp.log(r2), k * v[0] + pi_x, k * v[1], k * v[2])
+    return jnp.where((r2 > 0)[..., None], out, jnp.nan)
+
+
+def power(q: ArrayLike, t: ArrayLike) -> Quat:
+    """Power `q^t = exp(t log q)` of a unit quaternion, shape `broadcast(q, t)`.
+
+    Rotates by `t` times the angle of `q` about its axis (the long way round if `w < 0`;
+    canonicalise first for the shortest). `power(q, 2) == q q`, `power(q, -1) == q*`.
+
+    Args:
+        q: `(..., 4)` unit quaternions.
+        t: `(...)` exponents; broadcast against `q`'s leading axes.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> q = jq.from_axis_angle([0.0, 0.0, 1.0], 1.2)
+        >>> print(jq.angle(jq.power(q, 0.5)))
+        0.6
+    """
+    q, t = prepare("power", q=(q, 4), t=(t, ()))
+    return exp(t[..., None] * log(q))

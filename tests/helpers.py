@@ -1,0 +1,112 @@
+"""Shared test helpers: tolerances by dtype, NaN-aware and sign-aware comparisons, samplers."""
+
+from __future__ import annotations
+
+import numpy as np
+import jax.numpy as jnp
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from jaxquat._safe import series_threshold
+
+# Absolute tolerances for values, keyed by dtype (lax_numpy_test.py style).
+TOL = {np.dtype("float32"): 2e-6, np.dtype("float64"): 1e-14}
+
+
+def tol(dtype, scale: float = 1.0) -> float:
+    return TOL[np.dtype(dtype)] * scale
+
+
+def assert_close(actual, expected, atol, rtol=0.0):
+    """allclose that first asserts the actual value has no NaN/inf."""
+    actual = np.asarray(actual, dtype=np.float64)
+    expected = np.asarray(expected, dtype=np.float64)
+    assert np.all(np.isfinite(actual)), f"non-finite values: {actual}"
+    np.testing.assert_allclose(actual, expected, atol=atol, rtol=rtol)
+
+
+def assert_quat_close(actual, expected, atol):
+    """Equality of orientations: q and -q are the same rotation."""
+    actual = np.asarray(actual, dtype=np.float64)
+    expected = np.asarray(expected, dtype=np.float64)
+    sign = np.where(np.sum(actual * expected, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    assert_close(actual, sign * expected, atol)
+
+
+def axis_angle_np(axis, angle):
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    angle = np.asarray(angle, dtype=np.float64)
+    return np.concatenate([np.cos(angle / 2)[..., None], np.sin(angle / 2)[..., None] * axis], -1)
+
+
+def scipy_rotation(q):
+    """SciPy Rotation from scalar-first quaternions (SciPy is scalar-last)."""
+    q = np.asarray(q, dtype=np.float64)
+    return Rotation.from_quat(np.concatenate([q[..., 1:], q[..., :1]], axis=-1))
+
+
+def from_scipy(r: Rotation):
+    xyzw = r.as_quat()
+    return np.concatenate([xyzw[..., 3:], xyzw[..., :3]], axis=-1)
+
+
+def random_quats(rng, n):
+    q = rng.normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def switch_angles(dtype) -> list[float]:
+    """Rotation angles θ at which some Taylor branch of jaxquat switches, for float `dtype`.
+
+    The series variable `s` switches at `s0 = eps**(1/4)`; depending on the function `s` is
+    the squared half angle (exp), tan² of the half angle (log, angle, the slerp ω), or the
+    squared 4D angle ω = θ/2 (slerp's sinc terms).
+    """
+    r = np.sqrt(series_threshold(dtype))
+    return sorted({2 * r, 2 * np.arctan(r), 4 * np.arctan(r)})
+
+
+def special_angles(dtype) -> list[float]:
+    """The special points of the gradient contract, switch points just below and above."""
+    points = [0.0, 1e-12, 1e-8, 1e-3, 0.5, np.pi - 1e-6]
+    for a in switch_angles(dtype):
+        points += [a * (1 - 1e-3), a * (1 + 1e-3)]
+    return points
+
+
+# --- hypothesis strategies, biased to the singular points -----------------------------------
+_SPECIAL = [0.0, 1e-12, 1e-8, 1e-4, np.pi - 1e-6, np.pi]
+
+
+def angles():
+    return st.one_of(
+        st.sampled_from(_SPECIAL),
+        st.floats(0.0, np.pi),
+        st.floats(-20.0, 0.0).map(np.exp),  # near identity, log-uniform
+        st.floats(-20.0, 0.0).map(lambda x: np.pi - np.exp(x)),  # near pi
+    )
+
+
+def axes():
+    return st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: np.linalg.norm(v) > 1e-3)
+
+
+@st.composite
+def unit_quats(draw):
+    q = axis_angle_np(draw(axes()), draw(angles()))
+    return q if draw(st.booleans()) else -q
+
+
+@st.composite
+def quat_pairs(draw):
+    """Pairs (a, b), b = a composed with a small/large/antipodal offset."""
+    a = draw(unit_quats())
+    d = axis_angle_np(draw(axes()), draw(angles()))
+    b = np.array(
+        [
+            d[0] * a[0] - d[1:] @ a[1:],
+            *(d[0] * a[1:] + a[0] * d[1:] + np.cross(d[1:], a[1:])),
+        ]
+    )
+    return a, (b if draw(st.booleans()) else -b)
