@@ -9,6 +9,8 @@ from importlib.metadata import PackageNotFoundError, version
 from ._algebra import (
     angle as angle,
     angle_between as angle_between,
+    angle_between_squared as angle_between_squared,
+    angle_squared as angle_squared,
     canonicalize as canonicalize,
     conjugate as conjugate,
     difference as difference,
@@ -24,6 +26,7 @@ from ._algebra import (
 )
 from ._explog import exp as exp, log as log, power as power
 from ._matrix import to_matrix as to_matrix
+from ._rotvec import from_rotvec as from_rotvec, to_rotvec as to_rotvec
 from ._slerp import slerp as slerp
 
 try:

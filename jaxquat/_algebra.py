@@ -193,6 +193,29 @@ def _half_angle(w, n2):
     return sqrt0(n2) * atan_ratio(n2, aw)
 
 
+def _half_angle_sq(w, n2):
+    """`atan2(‖v‖, |w|)²` as a smooth function at the identity (no square root taken)."""
+    k = atan_ratio(n2, jnp.abs(w))
+    return n2 * k * k
+
+
+def angle_squared(q: ArrayLike) -> Scalar:
+    """Squared rotation angle `θ²`, shape `(...)`: smooth at the identity, unlike `angle(q)**2`.
+
+    `angle(q) ** 2` has the right value and gradient but a zero Hessian at θ = 0, because the
+    derivative of the cone `θ` at its tip cannot be represented linearly; this function computes
+    `4 ‖v‖² (atan2(‖v‖, |w|)/‖v‖)²` directly, so its Hessian there is exact.
+
+    Example:
+        >>> import jax, jaxquat as jq
+        >>> print(jax.hessian(jq.angle_squared)(jq.identity()).diagonal())  # 8 = 2 · 2²
+        [0. 8. 8. 8.]
+    """
+    q = quats("angle_squared", q=q)
+    w, x, y, z = C.unstack(q)
+    return 4.0 * _half_angle_sq(w, C.sumsq(x, y, z))
+
+
 def angle(q: ArrayLike) -> Scalar:
     """Rotation angle `θ = 2 atan2(‖v‖, |w|)` in `[0, π]`, shape `(...)`.
 
@@ -227,6 +250,22 @@ def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
     return 2.0 * _half_angle(w, C.sumsq(x, y, z))
 
 
+def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
+    """Squared geodesic distance `angle_between(a, b)²`, smooth (exact Hessian) at `a == b`.
+
+    The loss to use for second-order methods or Hessians at a perfect match.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> a = jq.from_axis_angle([0.0, 1.0, 0.0], 0.5)
+        >>> print(jq.angle_between_squared(a, jq.identity()))
+        0.25
+    """
+    a, b = quats("angle_between_squared", a=a, b=b)
+    w, x, y, z = C.hamilton(C.unstack(b), C.unstack(conjugate(a)))
+    return 4.0 * _half_angle_sq(w, C.sumsq(x, y, z))
+
+
 def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Quat:
     """`[cos(θ/2), sin(θ/2) n̂]` with `n̂ = axis / ‖axis‖`, shape `broadcast(axis, angle)`.
 
@@ -249,8 +288,9 @@ def to_axis_angle(q: ArrayLike) -> tuple[Vec3, Scalar]:
     """`(axis, angle)` of the rotation: unit axis `(..., 3)`, angle `(...)` in `[0, π]`.
 
     `q` is canonicalised to `w ≥ 0` first, so the angle is the shortest. At θ = 0 the axis is
-    undefined; `[1, 0, 0]` is returned there, with zero gradient. `axis * angle` (the rotation
-    vector) is smooth everywhere, including θ = 0.
+    undefined; `[1, 0, 0]` is returned there, with zero (finite) gradient. The angle has a cone
+    at θ = 0 like `|x|`, so neither output is differentiable there: use `to_rotvec`, which is
+    smooth at the identity, when a derivative through θ = 0 is needed.
 
     Example:
         >>> import jaxquat as jq

@@ -35,8 +35,9 @@ def _horner(s, coefficients):
 def _series_or(s, coefficients, closed_form, *, use_series=None):
     """`where(small, series(s), closed_form(s))` with the closed form kept away from s = 0."""
     small = s < series_threshold(s.dtype) if use_series is None else use_series
-    s_safe = jnp.where(small, jnp.ones_like(s), s)
-    return jnp.where(small, _horner(s, coefficients), closed_form(s_safe))
+    s_closed = jnp.where(small, jnp.ones_like(s), s)
+    s_series = jnp.where(small, s, jnp.zeros_like(s))  # large s would overflow s**3 in float32
+    return jnp.where(small, _horner(s_series, coefficients), closed_form(s_closed))
 
 
 # Taylor coefficients in s = x**2.
@@ -64,14 +65,14 @@ def atan_ratio(n2, w):
     at n2 == 0, w <= 0 exactly (with zero, not NaN, gradient); callers decide what to do there.
     """
     w_pos = w > 0
-    w_safe = jnp.where(w_pos, w, jnp.ones_like(w))
-    r2 = n2 / (w_safe * w_safe)
-    use_series = w_pos & (r2 < series_threshold(n2.dtype))
+    # Compare without dividing: n2 / w**2 overflows, and so do its derivatives, as w -> 0.
+    use_series = w_pos & (n2 < series_threshold(n2.dtype) * w * w)
+    w_series = jnp.where(use_series, w, jnp.ones_like(w))
+    r2 = jnp.where(use_series, n2, jnp.zeros_like(n2)) / (w_series * w_series)
+    series = _horner(r2, _ATAN) / w_series
     singular = (n2 == 0) & ~w_pos
-    n2_safe = jnp.where(use_series | singular, jnp.ones_like(n2), n2)
-    n = jnp.sqrt(n2_safe)
+    n = jnp.sqrt(jnp.where(use_series | singular, jnp.ones_like(n2), n2))
     closed = jnp.where(singular, jnp.inf, jnp.arctan2(n, w) / n)
-    series = _horner(r2, _ATAN) / w_safe
     return jnp.where(use_series, series, closed)
 
 

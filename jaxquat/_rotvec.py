@@ -1,0 +1,50 @@
+"""Rotation vectors (axis × angle) <-> quaternions."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import ArrayLike
+
+from . import _components as C
+from ._algebra import Quat, Vec3
+from ._safe import atan_ratio, cos_sq, sinc_sq
+from ._shapes import prepare, quats
+
+
+def from_rotvec(r: ArrayLike) -> Quat:
+    """Quaternion of the rotation vector `r = θ n̂`: `[cos(θ/2), sinc(θ/2) r/2]`, shape `(..., 4)`.
+
+    Equal to `exp([0, r/2])`; smooth everywhere with exact first and second derivatives at
+    `r = 0` (series in `‖r‖²`).
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> print(jq.from_rotvec(jnp.array([0.0, 0.0, jnp.pi])))
+        [0. 0. 0. 1.]
+    """
+    r = prepare("from_rotvec", r=(r, 3))
+    half = tuple(0.5 * c for c in C.unstack(r))
+    s = C.sumsq(*half)
+    k = sinc_sq(s)
+    return C.stack(cos_sq(s), *(k * c for c in half))
+
+
+def to_rotvec(q: ArrayLike) -> Vec3:
+    """Rotation vector `θ n̂` with θ ∈ [0, π] (the shortest representative), shape `(..., 3)`.
+
+    `2 atan2(‖v‖, |w|) / ‖v‖ · sign(w) v` for `q = [w, v]`, scale-invariant in `q`. Smooth at
+    the identity (derivative `2 I` with respect to `v`); at θ = π the vector's sign is that of
+    the input's `v` (both `±π n̂` are the same rotation). The zero quaternion gives NaN.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> print(jq.to_rotvec(jq.from_axis_angle([0.0, 1.0, 0.0], 2.0)))
+        [0. 2. 0.]
+    """
+    q = quats("to_rotvec", q=q)
+    w, *v = C.unstack(q)
+    n2 = C.sumsq(*v)
+    sign = jnp.where(w < 0, -1.0, 1.0).astype(q.dtype)
+    k = 2.0 * sign * atan_ratio(n2, jnp.abs(w))
+    k = jnp.where(C.sumsq(w, *v) > 0, k, jnp.nan)
+    return C.stack(*(k * c for c in v))
