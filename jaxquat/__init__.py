@@ -24,6 +24,7 @@ from ._algebra import (
     rotate as rotate,
     to_axis_angle as to_axis_angle,
 )
+from ._arc import from_two_vectors as from_two_vectors, shortest_arc as shortest_arc
 from ._explog import exp as exp, log as log, power as power
 from ._matrix import to_matrix as to_matrix
 from ._rotvec import from_rotvec as from_rotvec, to_rotvec as to_rotvec

@@ -279,9 +279,11 @@ def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Quat:
         [0. 0. 0. 1.]
     """
     axis, angle = prepare("from_axis_angle", axis=(axis, 3), angle=(angle, ()))
-    unit = axis / jnp.sqrt(jnp.sum(axis * axis, axis=-1, keepdims=True))
+    n2 = jnp.sum(axis * axis, axis=-1)
+    unit = axis / jnp.sqrt(n2)[..., None]
     half = 0.5 * angle
-    return C.stack(jnp.cos(half), *C.unstack(jnp.sin(half)[..., None] * unit))
+    w = jnp.where(n2 > 0, jnp.cos(half), jnp.nan)  # zero axis: NaN in every component
+    return C.stack(w, *C.unstack(jnp.sin(half)[..., None] * unit))
 
 
 def to_axis_angle(q: ArrayLike) -> tuple[Vec3, Scalar]:

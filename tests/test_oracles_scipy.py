@@ -75,3 +75,36 @@ def test_from_axis_angle_matches_scipy(dtype, theta):
     out = jq.from_axis_angle(jnp.asarray(7 * axis, dtype), jnp.asarray(theta, dtype))
     expected = from_scipy(Rotation.from_rotvec(axis / np.linalg.norm(axis) * theta))
     assert_quat_close(out, expected, tol(dtype, 4))
+
+
+@pytest.mark.parametrize("case", ["random", "parallel", "antiparallel", "near_antiparallel", "axis_aligned_anti"])
+def test_shortest_arc_maps_u_onto_v(dtype, case):
+    u = rng.normal(size=(16, 3))
+    v = {
+        "random": rng.normal(size=(16, 3)),
+        "parallel": 2.0 * u,
+        "antiparallel": -3.0 * u,
+        "near_antiparallel": -u + 1e-6 * rng.normal(size=(16, 3)),
+        "axis_aligned_anti": None,
+    }[case]
+    if case == "axis_aligned_anti":
+        u = np.tile([0.0, 0.0, 1.0], (16, 1))
+        v = -u
+    q = jq.shortest_arc(jnp.asarray(u, dtype), jnp.asarray(v, dtype))
+    un, vn = (x / np.linalg.norm(x, axis=-1, keepdims=True) for x in (u, v))
+    assert_close(jq.norm(q), np.ones(16), tol(dtype, 4))
+    assert_close(jq.rotate(q, jnp.asarray(un, dtype)), vn, 1e-5 if dtype == jnp.float32 else 1e-9)
+    # shortest: the rotation angle is the angle between the directions
+    expected = np.arccos(np.clip(np.sum(un * vn, -1), -1, 1))
+    assert_close(jq.angle(q), expected, 2e-3 if dtype == jnp.float32 else 1e-7)
+
+
+def test_shortest_arc_gradient_finite_at_parallel(x64):
+    import jax
+
+    u = jnp.array([0.3, -0.2, 0.9])
+    jac = jax.jacfwd(jq.shortest_arc, argnums=(0, 1))(u, 2.0 * u)
+    assert all(np.all(np.isfinite(np.asarray(j))) for j in jac)
+    from jax.test_util import check_grads
+
+    check_grads(jq.shortest_arc, (u, 2.0 * u), order=2, modes=("fwd", "rev"), eps=1e-6)

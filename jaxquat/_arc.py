@@ -1,0 +1,52 @@
+"""The shortest-arc rotation between two directions."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import ArrayLike
+
+from . import _components as C
+from ._algebra import Quat
+from ._shapes import prepare
+
+
+def _perpendicular(u):
+    """A vector perpendicular to u: u × e, with e the basis axis least aligned with u."""
+    ax, ay, az = (jnp.abs(c) for c in u)
+    ex = (ax <= ay) & (ax <= az)
+    ey = ~ex & (ay <= az)
+    e = (ex.astype(u[0].dtype), ey.astype(u[0].dtype), (~ex & ~ey).astype(u[0].dtype))
+    return C.cross(u, e)
+
+
+def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
+    """Unit quaternion of the smallest rotation taking direction `u` onto direction `v`.
+
+    `normalize([‖u‖‖v‖ + u·v, u × v])`: the rotation about `u × v` by the angle between them.
+    Lengths are ignored. For antiparallel `u`, `v` every axis perpendicular to `u` is a
+    shortest arc (of angle π); one is chosen by a fixed rule (the derivative there is
+    undefined). Zero vectors give NaN (policy). Alias: `from_two_vectors`.
+
+    Args:
+        u: `(..., 3)` from-directions.
+        v: `(..., 3)` to-directions; leading axes broadcast.
+
+    Example:
+        >>> import jaxquat as jq
+        >>> q = jq.shortest_arc([1.0, 0.0, 0.0], [0.0, 2.0, 0.0])
+        >>> print(jq.rotate(q, [1.0, 0.0, 0.0]))
+        [0. 1. 0.]
+    """
+    u, v = prepare("shortest_arc", u=(u, 3), v=(v, 3))
+    cu, cv = C.unstack(u), C.unstack(v)
+    k = jnp.sqrt(C.sumsq(*cu) * C.sumsq(*cv))
+    w = k + sum(a * b for a, b in zip(cu, cv))
+    axis = C.cross(cu, cv)
+    anti = w <= 8 * jnp.finfo(u.dtype).eps * k
+    axis = tuple(jnp.where(anti, p, a) for p, a in zip(_perpendicular(cu), axis))
+    q = C.stack(jnp.where(anti, 0.0, w), *axis)
+    q = jnp.where((k > 0)[..., None], q, jnp.nan)
+    return q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
+
+
+from_two_vectors = shortest_arc
