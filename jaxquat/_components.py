@@ -12,13 +12,17 @@ import jax.numpy as jnp
 
 
 def unstack(x):
-    """Split the trailing axis into a tuple of `(...)` arrays."""
-    return tuple(x[..., i] for i in range(x.shape[-1]))
+    """Split the trailing axis into a tuple of `(...)` arrays.
+
+    `moveaxis` first: XLA:CPU then reads each component as a contiguous row of a `(4, ...)`
+    array, which measured 1.5-2x faster than strided `x[..., i]` slices (benchmarks/).
+    """
+    return tuple(jnp.moveaxis(x, -1, 0))
 
 
 def stack(*components):
     """Inverse of `unstack`; broadcasts the components first."""
-    return jnp.stack(jnp.broadcast_arrays(*components), axis=-1)
+    return jnp.moveaxis(jnp.stack(jnp.broadcast_arrays(*components), axis=0), 0, -1)
 
 
 def hamilton(a, b):

@@ -13,7 +13,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat
-from ._safe import atan_ratio, cos_sq, sinc_sq
+from ._safe import atan_ratio, sinc_cos_sq
 from ._shapes import prepare, quats
 
 
@@ -34,10 +34,10 @@ def exp(p: ArrayLike) -> Quat:
     """
     p = quats("exp", p=p)
     a, *v = C.unstack(p)
-    s = C.sumsq(*v)
+    sinc, cos = sinc_cos_sq(C.sumsq(*v))
     scale = jnp.exp(a)
-    k = scale * sinc_sq(s)
-    return C.stack(scale * cos_sq(s), *(k * c for c in v))
+    k = scale * sinc
+    return C.stack(scale * cos, *(k * c for c in v))
 
 
 def log(q: ArrayLike) -> Quat:

@@ -7,7 +7,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat, Vec3
-from ._safe import atan_ratio, cos_sq, sinc_sq
+from ._safe import atan_ratio, sinc_cos_sq
 from ._shapes import prepare, quats
 
 
@@ -24,9 +24,8 @@ def from_rotvec(r: ArrayLike) -> Quat:
     """
     r = prepare("from_rotvec", r=(r, 3))
     half = tuple(0.5 * c for c in C.unstack(r))
-    s = C.sumsq(*half)
-    k = sinc_sq(s)
-    return C.stack(cos_sq(s), *(k * c for c in half))
+    k, cos = sinc_cos_sq(C.sumsq(*half))
+    return C.stack(cos, *(k * c for c in half))
 
 
 def to_rotvec(q: ArrayLike) -> Vec3:

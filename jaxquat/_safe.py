@@ -25,6 +25,38 @@ def series_threshold(dtype) -> float:
     return float(jnp.finfo(dtype).eps) ** 0.25
 
 
+# Cephes `atanf` minimax polynomial on |x| <= tan(π/8), relative error ~1e-7.
+# > https://github.com/jeremybarnes/cephes/blob/master/single/atanf.c
+_ATANF = (-3.33329491539e-1, 1.99777106478e-1, -1.38776856032e-1, 8.05374449538e-2)
+_TAN_PI_8 = 0.41421356237309503
+
+
+def _atan_unit(x):
+    """`atan(x)` for 0 <= x <= 1 in float32 arithmetic (XLA:CPU's atan2 is ~20x slower)."""
+    reduce = x > _TAN_PI_8
+    xr = jnp.where(reduce, (x - 1.0) / (x + 1.0), x)  # atan(x) = π/4 + atan((x-1)/(x+1))
+    z = xr * xr
+    return jnp.where(reduce, jnp.pi / 4, 0.0) + xr + xr * z * _horner(z, _ATANF)
+
+
+def atan2_nonneg(n, w):
+    """`atan2(n, w)` for `n >= 0`, in `[0, π]`.
+
+    Float64 uses `jnp.arctan2`; narrower floats use the Cephes float32 polynomial on an argument
+    folded into [0, 1] (`atan(n/|w|)` or `π/2 − atan(|w|/n)`), accurate to float32 rounding and
+    smooth (its derivatives are those of the polynomial, accurate to a few ulp).
+    """
+    if jnp.finfo(n.dtype).bits > 32:
+        return jnp.arctan2(n, w)
+    aw = jnp.abs(w)
+    steep = n > aw
+    num, den = jnp.where(steep, aw, n), jnp.where(steep, n, aw)
+    ratio = num / jnp.where(den > 0, den, jnp.ones_like(den))
+    first = _atan_unit(ratio.astype(jnp.float32)).astype(n.dtype)
+    folded = jnp.where(steep, jnp.pi / 2 - first, first)
+    return jnp.where(w < 0, jnp.pi - folded, folded)
+
+
 def _horner(s, coefficients):
     out = jnp.full_like(s, coefficients[-1])
     for c in coefficients[-2::-1]:
@@ -44,6 +76,27 @@ def _series_or(s, coefficients, closed_form, *, use_series=None):
 _SINC = (1.0, -1.0 / 6, 1.0 / 120, -1.0 / 5040)  # sin(x) / x
 _COS = (1.0, -1.0 / 2, 1.0 / 24, -1.0 / 720)  # cos(x)
 _ATAN = (1.0, -1.0 / 3, 1.0 / 5, -1.0 / 7)  # atan(x) / x
+
+
+def sinc_cos_sq(s):
+    """`(sin(x)/x, cos(x))` as smooth functions of `s = x**2`, sharing one branch decision."""
+    small = s < series_threshold(s.dtype)
+    s_closed = jnp.where(small, jnp.ones_like(s), s)
+    s_series = jnp.where(small, s, jnp.zeros_like(s))
+    x = jnp.sqrt(s_closed)
+    sinc = jnp.where(small, _horner(s_series, _SINC), jnp.sin(x) / x)
+    cos = jnp.where(small, _horner(s_series, _COS), jnp.cos(x))
+    return sinc, cos
+
+
+def sinc_series(s):
+    """The Taylor polynomial of `sin(x)/x` in `s = x**2` (valid for s below the threshold)."""
+    return _horner(s, _SINC)
+
+
+def atan_ratio_series(r2):
+    """The Taylor polynomial of `atan(r)/r` in `r2 = r**2` (valid for r2 below the threshold)."""
+    return _horner(r2, _ATAN)
 
 
 def sinc_sq(s):
@@ -72,7 +125,7 @@ def atan_ratio(n2, w):
     series = _horner(r2, _ATAN) / w_series
     singular = (n2 == 0) & ~w_pos
     n = jnp.sqrt(jnp.where(use_series | singular, jnp.ones_like(n2), n2))
-    closed = jnp.where(singular, jnp.inf, jnp.arctan2(n, w) / n)
+    closed = jnp.where(singular, jnp.inf, atan2_nonneg(n, w) / n)
     return jnp.where(use_series, series, closed)
 
 

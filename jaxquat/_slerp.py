@@ -28,23 +28,37 @@ from jaxtyping import ArrayLike
 from . import _components as C
 from ._algebra import Quat, difference, multiply
 from ._explog import power
-from ._safe import atan_ratio, sinc_sq
+from ._safe import atan2_nonneg, atan_ratio_series, series_threshold, sinc_series
 from ._shapes import prepare
 
 
-def _omega_sq(c0, c1):
-    """ω² for component tuples, smooth at q0 == q1: ω = 2 atan2(‖q0 − q1‖, ‖q0 + q1‖)."""
-    d2 = C.sumsq(*(a - b for a, b in zip(c0, c1)))
-    s = jnp.sqrt(C.sumsq(*(a + b for a, b in zip(c0, c1))))
-    half_over_norm = atan_ratio(d2, s)
-    return 4.0 * d2 * half_over_norm * half_over_norm
+def _slerp_weights(d2, s2, t):
+    """`sin((1 − t) ω)/sin ω` and `sin(t ω)/sin ω` from `d2 = ‖q0 − q1'‖²`, `s2 = ‖q0 + q1'‖²`.
 
-
-def _slerp_weights(omega_sq, t):
-    """`sin((1 − t) ω) / sin ω` and `sin(t ω) / sin ω` as smooth functions of ω²."""
+    With `r = tan(ω/2) = ‖q0 − q1'‖ / ‖q0 + q1'‖ ∈ [0, 1]` every quantity is a function of `r`:
+    `ω = 2 atan r`, `sin ω = 2r/(1 + r²)`, `cos ω = (1 − r²)/(1 + r²)`, so the two branches
+    below are the same analytic function of the inputs (also off the unit sphere, which keeps
+    finite-difference checks honest).  Small branch (all sinc arguments below the threshold):
+    `ω² = 4 r² (atan(r)/r)²` and `(1 − t) sinc((1 − t) ω)/sinc ω` by Taylor polynomials.
+    Otherwise `k1 = sin(t ω)/sin ω` and `k0 = cos(t ω) − cos ω · k1` (one sin, one cos, one atan:
+    XLA:CPU's transcendental functions dominate the cost).
+    """
     u = 1.0 - t
-    denominator = sinc_sq(omega_sq)
-    return u * sinc_sq(u * u * omega_sq) / denominator, t * sinc_sq(t * t * omega_sq) / denominator
+    r2 = d2 / s2
+    k = atan_ratio_series(jnp.minimum(r2, 1.0))
+    omega2 = 4.0 * r2 * k * k
+    small = omega2 * jnp.maximum(1.0, jnp.maximum(t * t, u * u)) < series_threshold(d2.dtype)
+    o2 = jnp.where(small, omega2, jnp.zeros_like(omega2))
+    denominator = sinc_series(o2)
+    k0_series = u * sinc_series(u * u * o2) / denominator
+    k1_series = t * sinc_series(t * t * o2) / denominator
+    r2c = jnp.where(small, jnp.ones_like(r2), r2)
+    r = jnp.sqrt(r2c)
+    omega = 2.0 * atan2_nonneg(r, jnp.ones_like(r))
+    sin_omega, cos_omega = 2.0 * r / (1.0 + r2c), (1.0 - r2c) / (1.0 + r2c)
+    k1 = jnp.sin(t * omega) / sin_omega
+    k0 = jnp.cos(t * omega) - cos_omega * k1
+    return jnp.where(small, k0_series, k0), jnp.where(small, k1_series, k1)
 
 
 def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometric") -> Quat:
@@ -82,7 +96,9 @@ def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometri
     c0, c1 = C.unstack(q0), C.unstack(q1)
     flip = jnp.where(sum(a * b for a, b in zip(c0, c1)) < 0, -1.0, 1.0)
     c1 = tuple(flip.astype(q0.dtype) * c for c in c1)
-    k0, k1 = _slerp_weights(_omega_sq(c0, c1), t)
+    d2 = C.sumsq(*(a - b for a, b in zip(c0, c1)))
+    s2 = C.sumsq(*(a + b for a, b in zip(c0, c1)))
+    k0, k1 = _slerp_weights(d2, s2, t)
     return C.stack(*(k0 * a + k1 * b for a, b in zip(c0, c1)))
 
 
