@@ -124,7 +124,7 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
 
     Computed as `v + w t + u × t` with `t = 2 (u × v) / ‖q‖²` for `q = [w, u]`, which is
     invariant to the scale of a non-zero `q` (the zero quaternion gives NaN). When a single
-    quaternion rotates a batch of points, the 3×3 matrix product `v Rᵀ` is used instead (faster).
+    quaternion rotates a batch of points, its 3×3 matrix is formed once and applied (faster).
 
     Args:
         q: `(..., 4)` quaternions.
@@ -148,12 +148,14 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
 
 
 def _rotate_by_one(q, v):
-    """One rotation, many points: `v Rᵀ` (a 3×3 matrix product beats per-point quaternion work)."""
+    """One rotation, many points: the 9 matrix entries once, then 9 multiply-adds per point."""
     from ._matrix import to_matrix
 
     q, v = as_floats(q, v)
     q, v = quats("rotate", q=q), prepare("rotate", v=(v, 3))
-    return jnp.einsum("...j,ij->...i", v, to_matrix(q))
+    m = to_matrix(q)
+    p = C.unstack(v)
+    return C.stack(*(m[i, 0] * p[0] + m[i, 1] * p[1] + m[i, 2] * p[2] for i in range(3)))
 
 
 def difference(a: ArrayLike, b: ArrayLike) -> Quat:

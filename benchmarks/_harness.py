@@ -1,0 +1,72 @@
+"""Timing harness shared by the benchmark scripts (not part of the library).
+
+* JAX functions are jitted; the first call (trace + compile + run) is reported apart as the
+  compile time, then the median of repeats with `block_until_ready`.
+* Eager peers (NumPy, SciPy, numpy-quaternion) get the same median of repeats.
+* The memory floor of an op is (bytes read + bytes written) / measured streaming bandwidth.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import jax
+import numpy as np
+
+
+def median_seconds(fn, *args, repeats=None, budget=1.0):
+    """Median wall time of `fn(*args)` (results blocked on), after one warm-up call."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    if repeats is None:
+        repeats = int(np.clip(budget / max(first, 1e-6), 3, 50))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), first
+
+
+def time_jax(fn, *args, **kw):
+    """(median seconds, compile seconds) of a jitted function."""
+    jitted = jax.jit(fn)
+    t0 = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    run, _ = median_seconds(compiled, *args, **kw)
+    return run, compile_s
+
+
+def copy_bandwidth(nbytes=256 * 2**20):
+    """Best streaming bandwidth (read + write bytes per second) of NumPy and XLA copies."""
+    x = np.random.default_rng(0).random(nbytes // 8)
+    y = np.empty_like(x)
+    np_s, _ = median_seconds(lambda: np.copyto(y, x), repeats=5)
+    xj = jax.device_put(x.astype(np.float32))
+    jax_s, _ = time_jax(lambda a: a * 2.0, xj, repeats=5)
+    return max(2 * x.nbytes / np_s, 2 * xj.nbytes / jax_s)
+
+
+def machine() -> str:
+    import os
+
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}, {platform.python_version()}"
+
+
+def fmt_ms(seconds) -> str:
+    if seconds is None:
+        return "—"
+    ms = seconds * 1e3
+    return f"{ms:.3g}" if ms < 100 else f"{ms:.0f}"
+
+
+def print_table(headers, rows):
+    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(headers)]
+    line = lambda cells: "| " + " | ".join(str(c).ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
+    print(line(headers))
+    print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    for r in rows:
+        print(line(r))
