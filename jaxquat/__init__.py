@@ -26,7 +26,16 @@ from ._algebra import (
 )
 from ._arc import from_two_vectors as from_two_vectors, shortest_arc as shortest_arc
 from ._explog import exp as exp, log as log, power as power
-from ._matrix import to_matrix as to_matrix
+from ._euler import from_euler as from_euler, to_euler as to_euler
+from ._interpolate import (
+    angular_acceleration as angular_acceleration,
+    angular_velocity as angular_velocity,
+    interpolate as interpolate,
+)
+from ._layout import from_xyzw as from_xyzw, to_xyzw as to_xyzw
+from ._matrix import from_matrix as from_matrix, to_matrix as to_matrix
+from ._mean import mean as mean
+from ._random import random as random
 from ._rotvec import from_rotvec as from_rotvec, to_rotvec as to_rotvec
 from ._slerp import slerp as slerp
 

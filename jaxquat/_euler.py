@@ -1,0 +1,107 @@
+"""Euler angles, all 12 sequences, with SciPy's meaning of `seq`."""
+
+from __future__ import annotations
+
+import re
+
+import jax.numpy as jnp
+from jaxtyping import ArrayLike
+
+from . import _components as C
+from ._algebra import Quat, Vec3
+from ._safe import sqrt0
+from ._shapes import prepare, quats
+
+_AXIS = {"x": 0, "y": 1, "z": 2}
+
+
+def _parse(fn: str, seq: str) -> tuple[list[int], bool]:
+    """Axis indices in the order the rotations apply, and whether `seq` is extrinsic."""
+    if not isinstance(seq, str) or not (re.fullmatch(r"[xyz]{3}", seq) or re.fullmatch(r"[XYZ]{3}", seq)):
+        raise ValueError(f"jaxquat.{fn}: seq must be 3 of 'xyz' (extrinsic) or of 'XYZ' (intrinsic), got {seq!r}.")
+    if seq[0].lower() == seq[1].lower() or seq[1].lower() == seq[2].lower():
+        raise ValueError(f"jaxquat.{fn}: consecutive axes of seq must differ, got {seq!r}.")
+    return [_AXIS[c] for c in seq.lower()], seq.islower()
+
+
+def _elementary(axis: int, angle):
+    half = 0.5 * angle
+    zero = jnp.zeros_like(half)
+    v = [zero, zero, zero]
+    v[axis] = jnp.sin(half)
+    return (jnp.cos(half), *v)
+
+
+def from_euler(angles: ArrayLike, seq: str) -> Quat:
+    """Quaternion from Euler angles `(..., 3)` (radians), shape `(..., 4)`.
+
+    `seq` as in SciPy's `Rotation.from_euler`: lower case for extrinsic rotations (about the
+    fixed axes), upper case for intrinsic (about the moving axes), e.g. `"xyz"` is
+    `R = Rz(γ) Ry(β) Rx(α)` and `"XYZ"` is `R = Rx(α) Ry(β) Rz(γ)`; all 12 sequences
+    (6 Tait–Bryan such as `"zyx"`, 6 proper Euler such as `"zxz"`).
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> q = jq.from_euler(jnp.array([jnp.pi / 2, 0.0, 0.0]), "zyx")
+        >>> print(q)
+        [0.7071 0.     0.     0.7071]
+    """
+    axes, extrinsic = _parse("from_euler", seq)
+    angles = prepare("from_euler", angles=(angles, 3))
+    parts = [_elementary(a, angles[..., n]) for n, a in enumerate(axes)]
+    first, second, third = parts if not extrinsic else parts[::-1]
+    return C.stack(*C.hamilton(C.hamilton(first, second), third))
+
+
+def _safe_atan2(y, x):
+    """atan2 with a zero (not NaN) gradient at the origin (the gimbal-lock case)."""
+    origin = (y == 0) & (x == 0)
+    return jnp.where(origin, 0.0, jnp.arctan2(y, jnp.where(origin, 1.0, x)))
+
+
+def to_euler(q: ArrayLike, seq: str) -> Vec3:
+    """Euler angles `(..., 3)` of the rotation, in SciPy's convention for `seq`.
+
+    Ranges: first and third angle in `[−π, π)`; the second in `[0, π]` for proper Euler
+    sequences and `[−π/2, π/2]` for Tait–Bryan ones. Direct method of Bernardes & Viollet (2022),
+    as in SciPy (no matrix, no branching on values; works under `jit`).
+    > E. Bernardes, S. Viollet, "Quaternion to Euler angles conversion: a direct, general and
+    > computationally efficient method", PLoS ONE 17(11), 2022.
+
+    Gimbal lock (second angle 0 or π, within 10 float eps): the third angle is set to 0 and the
+    first carries the whole rotation about the merged axis, SciPy's convention. The rotation
+    round-trips to rounding error: `from_euler(to_euler(q, s), s) == ±q`. Gradients are finite
+    everywhere and correct away from gimbal lock (where the angles are not differentiable).
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> q = jq.from_euler(jnp.array([0.1, 0.2, 0.3]), "ZYX")
+        >>> print(jq.to_euler(q, "ZYX"))
+        [0.1 0.2 0.3]
+    """
+    (i, j, k), extrinsic = _parse("to_euler", seq)
+    q = quats("to_euler", q=q)
+    if not extrinsic:
+        i, j, k = k, j, i
+    symmetric = i == k
+    if symmetric:
+        k = 3 - i - j
+    sign = (i - j) * (j - k) * (k - i) // 2
+    w, *v = C.unstack(q)
+    if symmetric:
+        a, b, c, d = w, v[i], v[j], v[k] * sign
+    else:
+        a, b, c, d = w - v[j], v[i] + v[k] * sign, v[j] + w, v[k] * sign - v[i]
+    cd, ab = sqrt0(c * c + d * d), sqrt0(a * a + b * b)
+    second = 2.0 * jnp.arctan2(cd, ab)
+    half_sum, half_diff = _safe_atan2(b, a), _safe_atan2(d, c)
+    tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
+    at_zero, at_pi = cd <= tiny, ab <= tiny
+    regular = ~(at_zero | at_pi)
+    locked = jnp.where(at_zero, 2.0 * half_sum, 2.0 * half_diff * (-1.0 if extrinsic else 1.0))
+    first = jnp.where(regular, half_sum - half_diff, locked if extrinsic else 0.0)
+    third = jnp.where(regular, half_sum + half_diff, 0.0 if extrinsic else locked)
+    if not symmetric:
+        third, second = third * sign, second - jnp.pi / 2
+    out = (first, second, third) if extrinsic else (third, second, first)
+    return C.stack(*((x + jnp.pi) % (2 * jnp.pi) - jnp.pi for x in out))

@@ -1,0 +1,193 @@
+"""Keyframe interpolation of orientations: piecewise slerp, squad (C¹), natural cubic (C²)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.lax.linalg import tridiagonal_solve
+from jaxtyping import Array, ArrayLike, Float
+
+from . import _components as C
+from ._algebra import Quat, conjugate, multiply
+from ._explog import exp, log
+from ._shapes import as_floats, check_last
+from ._slerp import slerp
+
+METHODS = ("slerp", "squad", "spline")
+
+
+def _inputs(times, quats, query, method, outside):
+    if method not in METHODS:
+        raise ValueError(f"jaxquat.interpolate: method must be one of {METHODS}, got {method!r}.")
+    if outside not in ("clamp", "extrapolate"):
+        raise ValueError(f"jaxquat.interpolate: outside must be 'clamp' or 'extrapolate', got {outside!r}.")
+    times, quats, query = as_floats(times, quats, query)
+    check_last("interpolate", "quats", quats, 4)
+    if times.ndim != 1 or times.shape[0] < 2 or quats.ndim < 2 or quats.shape[-2] != times.shape[0]:
+        raise ValueError(
+            "jaxquat.interpolate: need `times` (K,) with K >= 2 and `quats` (..., K, 4); "
+            f"got times {tuple(times.shape)} and quats {tuple(quats.shape)}."
+        )
+    return times, quats, query
+
+
+def _same_hemisphere(quats):
+    """Flip keyframes so that consecutive ones have a non-negative dot product (shortest arcs)."""
+    d = jnp.sum(quats[..., 1:, :] * quats[..., :-1, :], axis=-1)
+    signs = jnp.where(d < 0, -1.0, 1.0).astype(quats.dtype)
+    signs = jnp.concatenate([jnp.ones_like(signs[..., :1]), jnp.cumprod(signs, axis=-1)], axis=-1)
+    return quats * signs[..., None]
+
+
+def _segments(times, query, outside):
+    """Segment index `i` (query in [t_i, t_{i+1}]), local parameter `u` and segment length."""
+    k = times.shape[0]
+    i = jnp.clip(jnp.searchsorted(times, query, side="right") - 1, 0, k - 2)
+    h = times[i + 1] - times[i]
+    u = (query - times[i]) / h
+    if outside == "clamp":
+        u = jnp.clip(u, 0.0, 1.0)
+    return i, u, h
+
+
+def _take(quats, i):
+    """quats[..., i, :] for an index array i of any shape: (...) + i.shape + (4,)."""
+    return jnp.take(quats, i, axis=-2)
+
+
+def _squad_controls(q):
+    """Shoemake's inner quadrangle points s_i = q_i exp(−(log(q_i* q_{i+1}) + log(q_i* q_{i−1}))/4)."""
+    qc = conjugate(q[..., 1:-1, :])
+    inner = log(multiply(qc, q[..., 2:, :])) + log(multiply(qc, q[..., :-2, :]))
+    s = multiply(q[..., 1:-1, :], exp(-0.25 * inner))
+    return jnp.concatenate([q[..., :1, :], s, q[..., -1:, :]], axis=-2)
+
+
+def _spline_second_derivatives(times, q):
+    """Natural cubic spline through the keyframe components: second derivatives (..., K, 4)."""
+    h = jnp.diff(times)
+    slopes = jnp.diff(q, axis=-2) / h[:, None]
+    rhs = 6.0 * (slopes[..., 1:, :] - slopes[..., :-1, :])  # (..., K-2, 4)
+    d = 2.0 * (h[:-1] + h[1:])
+    dl = jnp.concatenate([jnp.zeros_like(h[:1]), h[1:-1]])
+    du = jnp.concatenate([h[1:-1], jnp.zeros_like(h[:1])])
+    batch = rhs.shape[:-2]
+    b = jnp.moveaxis(rhs, -2, 0).reshape(rhs.shape[-2], -1)
+    m = tridiagonal_solve(dl, d, du, b).reshape((rhs.shape[-2],) + batch + (4,))
+    m = jnp.moveaxis(m, 0, -2)
+    zero = jnp.zeros_like(m[..., :1, :])
+    return jnp.concatenate([zero, m, zero], axis=-2)
+
+
+def _spline_eval(q, m, i, u, h):
+    a, b = _take(q, i), _take(q, i + 1)
+    ma, mb = _take(m, i), _take(m, i + 1)
+    v = (1.0 - u)[..., None]
+    uu = u[..., None]
+    c = v * a + uu * b + (h * h / 6.0)[..., None] * ((v**3 - v) * ma + (uu**3 - uu) * mb)
+    return c / jnp.sqrt(jnp.sum(c * c, axis=-1, keepdims=True))
+
+
+def interpolate(
+    times: ArrayLike,
+    quats: ArrayLike,
+    query: ArrayLike,
+    *,
+    method: str = "slerp",
+    outside: str = "clamp",
+) -> Quat:
+    """Orientation at each `query` time from keyframes `quats` at increasing `times`.
+
+    Methods:
+        * `"slerp"`: piecewise slerp between neighbouring keyframes (continuous, C⁰; equal to
+          SciPy's `Slerp`).
+        * `"squad"`: Shoemake's spherical quadrangle interpolation, C¹ for evenly spaced keys:
+          `slerp(slerp(qᵢ, qᵢ₊₁, u), slerp(sᵢ, sᵢ₊₁, u), 2u(1 − u))` with
+          `sᵢ = qᵢ exp(−(log(qᵢ*qᵢ₊₁) + log(qᵢ*qᵢ₋₁))/4)`.
+        * `"spline"`: C² interpolating spline: a natural cubic spline (zero second derivative at
+          the ends) through the sign-aligned keyframe quaternions in R⁴, projected to the unit
+          sphere, `q(t) = c(t)/‖c(t)‖`. Projection is smooth, so orientation, angular velocity
+          and angular acceleration are continuous. (SciPy's `RotationSpline` splines rotation
+          vectors instead; on dense data both agree closely, see the README.)
+
+    Keyframes are first made sign-consistent (each on the hemisphere of its predecessor), so
+    `q` and `−q` keys give the same curve. `u = (query − tᵢ)/(tᵢ₊₁ − tᵢ)` within segment i.
+
+    Args:
+        times: `(K,)` strictly increasing key times, K ≥ 2.
+        quats: `(..., K, 4)` keyframes; leading axes are independent trajectories.
+        query: query times, any shape `Q`.
+        method: `"slerp"`, `"squad"` or `"spline"`.
+        outside: `"clamp"` (default) holds the first/last keyframe for queries before/after the
+            key range; `"extrapolate"` continues the first/last segment's motion.
+
+    Returns:
+        `(..., *Q, 4)` orientations. Differentiable in `quats`, `times` and `query`
+        (jit/vmap/grad; the segment lookup is piecewise constant, as it must be).
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> z = jnp.array([0.0, 0.0, 1.0])
+        >>> keys = jq.from_axis_angle(z, jnp.array([0.0, 1.0, 3.0]))
+        >>> q = jq.interpolate(jnp.array([0.0, 1.0, 2.0]), keys, jnp.array([0.5, 1.5]))
+        >>> print(jq.angle(q))
+        [0.5 2. ]
+    """
+    times, quats, query = _inputs(times, quats, query, method, outside)
+    quats = _same_hemisphere(quats)
+    i, u, h = _segments(times, query, outside)
+    if method == "spline":
+        return _spline_eval(quats, _spline_second_derivatives(times, quats), i, u, h)
+    a, b = _take(quats, i), _take(quats, i + 1)
+    if method == "slerp":
+        return slerp(a, b, u)
+    s = _squad_controls(quats)
+    return slerp(slerp(a, b, u), slerp(_take(s, i), _take(s, i + 1), u), 2.0 * u * (1.0 - u))
+
+
+def _time_derivative(fn, query):
+    """d fn(query) / d query, elementwise (each output depends on its own query only)."""
+    return jax.jvp(fn, (query,), (jnp.ones_like(query),))
+
+
+def angular_velocity(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *, method: str = "slerp",
+                     outside: str = "clamp") -> Float[Array, "*batch 3"]:
+    """Angular velocity `ω` (rad per time unit, fixed/space frame) of `interpolate(...)` at `query`.
+
+    `ω = 2 vec(q̇ q*)`, so that `q̇ = ½ [0, ω] q`; computed exactly by forward-mode autodiff of
+    the interpolant in the query time. Shape `(..., *Q, 3)`. Body-frame: `rotate(conjugate(q), ω)`.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> keys = jq.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), jnp.array([0.0, 0.5]))
+        >>> print(jq.angular_velocity(jnp.array([0.0, 1.0]), keys, jnp.array([0.3])))
+        [[0.  0.  0.5]]
+    """
+    times, quats, query = as_floats(times, quats, query)
+
+    def curve(t):
+        return interpolate(times, quats, t, method=method, outside=outside)
+
+    q, dq = _time_derivative(curve, query)
+    return 2.0 * multiply(dq, conjugate(q))[..., 1:]
+
+
+def angular_acceleration(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *, method: str = "spline",
+                         outside: str = "clamp") -> Float[Array, "*batch 3"]:
+    """Angular acceleration `dω/dt` of `interpolate(...)` at `query`, shape `(..., *Q, 3)`.
+
+    Continuous for `method="spline"` (C²); piecewise for the others.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> keys = jq.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), jnp.array([0.0, 0.5, 1.0]))
+        >>> alpha = jq.angular_acceleration(jnp.arange(3.0), keys, jnp.array([0.7]))
+        >>> print(alpha.shape, bool(jnp.abs(alpha).max() < 0.02))  # uniform turn: nearly 0
+        (1, 3) True
+    """
+    times, quats, query = as_floats(times, quats, query)
+
+    def omega(t):
+        return angular_velocity(times, quats, t, method=method, outside=outside)
+
+    return _time_derivative(omega, query)[1]

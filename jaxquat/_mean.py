@@ -1,0 +1,49 @@
+"""The weighted chordal (Markley) mean of orientations."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import ArrayLike
+
+from ._algebra import Quat
+from ._eig import top_eigh
+from ._shapes import as_floats, batch_shape, check_last
+
+
+def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
+    """Weighted chordal mean of orientations `q` `(..., M, 4)` along axis −2, shape `(..., 4)`.
+
+    The unit quaternion maximising `Σ wᵢ ⟨q, qᵢ⟩²` — the top eigenvector of
+    `A = Σ wᵢ qᵢ qᵢᵀ` (Markley et al. 2007), which minimises the weighted sum of squared
+    chordal (Frobenius) distances between rotation matrices. Sign-invariant in every `qᵢ`,
+    returned with `w ≥ 0`, and equal to SciPy's `Rotation.mean`. Its gradient uses only the top
+    eigenpair (`jaxquat._eig`), so it is finite when the lower eigenvalues repeat; when the top
+    eigenvalue itself repeats the mean is not unique (e.g. two rotations 180° apart).
+    > F. L. Markley, Y. Cheng, J. L. Crassidis, Y. Oshman, "Averaging quaternions",
+    > J. Guidance, Control, and Dynamics 30(4), 2007.
+
+    Args:
+        q: `(..., M, 4)` orientations (need not be unit: `qᵢ/‖qᵢ‖` is used).
+        weights: `(..., M)` non-negative weights; all ones when None.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> z = jnp.array([0.0, 0.0, 1.0])
+        >>> qs = jnp.stack([jq.from_axis_angle(z, 0.2), -jq.from_axis_angle(z, 0.4)])
+        >>> print(jq.angle(jq.mean(qs)))
+        0.3
+    """
+    if weights is None:
+        (q,) = as_floats(q)
+        weights = jnp.ones(q.shape[:-1], q.dtype)
+    q, weights = as_floats(q, weights)
+    check_last("mean", "q", q, 4)
+    if q.ndim < 2:
+        raise ValueError(f"jaxquat.mean: `q` must have shape (..., M, 4), got shape {tuple(q.shape)}.")
+    batch = batch_shape("mean", q=q.shape[:-1], weights=weights.shape)
+    q = jnp.broadcast_to(q, batch + (4,))
+    weights = jnp.broadcast_to(weights, batch)
+    unit = q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
+    a = jnp.einsum("...m,...mi,...mj->...ij", weights, unit, unit)
+    _, v = top_eigh(a)
+    return jnp.where(v[..., :1] < 0, -v, v)
