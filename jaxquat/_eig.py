@@ -1,14 +1,16 @@
 """The top eigenpair of a symmetric matrix, with a derivative that ignores the other pairs.
 
-`jnp.linalg.eigh`'s derivative divides by every eigenvalue gap `λᵢ − λⱼ`, so it is NaN when
-*lower* eigenvalues repeat (an isotropic point cloud, a mean of few rotations), although the top
-eigenvector is perfectly smooth there. The rule below needs only the gaps to the top eigenvalue:
+`jnp.linalg.eigh`'s derivative divides by every eigenvalue gap `λᵢ − λⱼ`, so it is NaN or huge
+when *lower* eigenvalues repeat (an isotropic point cloud, a mean of symmetric rotations),
+although the top eigenvector is perfectly smooth there. First-order perturbation theory needs
+only the top pair:
 
-    dλ = vᵀ dA v,    dv = Σ_{k ≠ top} (u_kᵀ dA v) / (λ − λ_k) u_k
+    dλ = vᵀ dA v,    dv = (λI − A)⁺ dA v = (λI − A + v vᵀ)⁻¹ (I − v vᵀ) dA v
 
-(first-order perturbation theory; it is exactly `(λI − A)⁺ dA v`). Written with JAX ops, it is
-itself differentiable, so Hessians work too. A gap that is zero (the top eigenvalue repeated:
-the problem has no unique answer) contributes 0 instead of inf; callers flag that case.
+(the added `v vᵀ` makes the matrix invertible without changing its action on the complement of
+v). The rule calls `top_eigh` and `solve` again, so it is itself differentiable: Hessians go
+through the same rule and never touch the lower eigenvectors. When the top eigenvalue repeats
+(the problem has no unique answer) the derivative of v is set to 0; callers flag that case.
 """
 
 from __future__ import annotations
@@ -24,17 +26,22 @@ def top_eigh(a):
     return w[..., -1], u[..., :, -1]
 
 
+def top_gap(a):
+    """`λ₁ − λ₂`, the gap below the top eigenvalue (no derivative)."""
+    w = jnp.linalg.eigvalsh(jax.lax.stop_gradient(a))
+    return w[..., -1] - w[..., -2]
+
+
 @top_eigh.defjvp
 def _top_eigh_jvp(primals, tangents):
     (a,), (da,) = primals, tangents
-    w, u = jnp.linalg.eigh(a)
-    lam, v = w[..., -1], u[..., :, -1]
+    lam, v = top_eigh(a)
     da = 0.5 * (da + jnp.swapaxes(da, -1, -2))
     dav = jnp.einsum("...ij,...j->...i", da, v)
     dlam = jnp.einsum("...i,...i->...", v, dav)
-    gaps = lam[..., None] - w  # (..., n); the last one is 0 (the top pair itself)
-    safe = gaps > jnp.finfo(a.dtype).eps * jnp.maximum(jnp.abs(lam[..., None]), 1.0)
-    inv_gap = jnp.where(safe, 1.0 / jnp.where(safe, gaps, 1.0), 0.0)
-    coeff = jnp.einsum("...ik,...i->...k", u, dav) * inv_gap
-    dv = jnp.einsum("...ik,...k->...i", u, coeff)
-    return (lam, v), (dlam, dv)
+    n = a.shape[-1]
+    simple = top_gap(a) > n * jnp.finfo(a.dtype).eps * jnp.maximum(jnp.abs(lam), 1.0)
+    b = lam[..., None, None] * jnp.eye(n, dtype=a.dtype) - a + v[..., :, None] * v[..., None, :]
+    b = jnp.where(simple[..., None, None], b, jnp.eye(n, dtype=a.dtype))
+    dv = jnp.linalg.solve(b, (dav - v * dlam[..., None])[..., None])[..., 0]
+    return (lam, v), (dlam, jnp.where(simple[..., None], dv, 0.0))

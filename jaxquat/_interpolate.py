@@ -66,7 +66,7 @@ def _squad_controls(q):
 def _spline_second_derivatives(times, q):
     """Natural cubic spline through the keyframe components: second derivatives (..., K, 4)."""
     h = jnp.diff(times)
-    slopes = jnp.diff(q, axis=-2) / h[:, None]
+    slopes = jnp.diff(q, axis=-2) / h.reshape((1,) * (q.ndim - 2) + (-1, 1))
     rhs = 6.0 * (slopes[..., 1:, :] - slopes[..., :-1, :])  # (..., K-2, 4)
     d = 2.0 * (h[:-1] + h[1:])
     dl = jnp.concatenate([jnp.zeros_like(h[:1]), h[1:-1]])
@@ -82,9 +82,9 @@ def _spline_second_derivatives(times, q):
 def _spline_eval(q, m, i, u, h):
     a, b = _take(q, i), _take(q, i + 1)
     ma, mb = _take(m, i), _take(m, i + 1)
-    v = (1.0 - u)[..., None]
-    uu = u[..., None]
-    c = v * a + uu * b + (h * h / 6.0)[..., None] * ((v**3 - v) * ma + (uu**3 - uu) * mb)
+    u, h = (jnp.broadcast_to(x, a.shape[:-1])[..., None] for x in (u, h))
+    v = 1.0 - u
+    c = v * a + u * b + (h * h / 6.0) * ((v**3 - v) * ma + (u**3 - u) * mb)
     return c / jnp.sqrt(jnp.sum(c * c, axis=-1, keepdims=True))
 
 

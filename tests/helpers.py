@@ -36,8 +36,16 @@ def assert_quat_close(actual, expected, atol):
 def axis_angle_np(axis, angle):
     axis = np.asarray(axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
-    angle = np.asarray(angle, dtype=np.float64)
+    angle = np.broadcast_to(np.asarray(angle, dtype=np.float64), axis.shape[:-1])
     return np.concatenate([np.cos(angle / 2)[..., None], np.sin(angle / 2)[..., None] * axis], -1)
+
+
+def np_multiply(a, b):
+    """Hamilton product in float64 NumPy (an independent reference for building test data)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    w = a[..., 0] * b[..., 0] - np.sum(a[..., 1:] * b[..., 1:], -1)
+    v = a[..., :1] * b[..., 1:] + b[..., :1] * a[..., 1:] + np.cross(a[..., 1:], b[..., 1:])
+    return np.concatenate([w[..., None], v], -1)
 
 
 def scipy_rotation(q):
