@@ -70,3 +70,36 @@ def print_table(headers, rows):
     print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
     for r in rows:
         print(line(r))
+
+
+def load_peer(factory):
+    """Call a peer's table factory; None (and a note) when the peer is not installed."""
+    try:
+        return factory()
+    except Exception as e:
+        print(f"(skipping a peer: {type(e).__name__}: {e})")
+        return None
+
+
+def measure_op(op, jax_libs, eager_libs, data, jdata, budget):
+    """Time one op for every library that has it: ({lib: seconds}, {lib: compile seconds}).
+
+    `jax_libs[lib][op] = (fn, "arg names")` is jitted; `eager_libs[lib] = (table, prep)` runs
+    `fn(*prep(names, data))` with inputs built outside the timed call. Failures are printed.
+    """
+    times, compiles = {}, {}
+    for lib, table in jax_libs.items():
+        if table and op in table:
+            fn, names = table[op]
+            try:
+                times[lib], compiles[lib] = time_jax(fn, *(jdata[k] for k in names.split()), budget=budget)
+            except Exception as e:
+                print(f"({lib} {op}: {type(e).__name__}: {str(e)[:80]})")
+    for lib, pair in eager_libs.items():
+        if pair and op in pair[0]:
+            (fn, names), prep = pair[0][op], pair[1]
+            try:
+                times[lib], _ = median_seconds(fn, *prep(names, data), budget=budget)
+            except Exception as e:
+                print(f"({lib} {op}: {type(e).__name__}: {str(e)[:80]})")
+    return times, compiles

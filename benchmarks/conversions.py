@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import jaxquat as jq  # noqa: E402
-from _harness import fmt_ms, machine, median_seconds, print_table, time_jax  # noqa: E402
+from _harness import fmt_ms, load_peer, machine, measure_op, print_table  # noqa: E402
 
 OPS = ["to_matrix", "from_matrix", "to_euler", "from_euler", "interp_slerp", "interp_spline"]
 KEYS = 1000
@@ -103,17 +103,9 @@ JAX_LIBS = {"jaxquat": jaxquat_ops, "jaxlie": jaxlie_ops, "fastquat": fastquat_o
 EAGER_LIBS = {"scipy": lambda: scipy_ops("numpy"), "scipy-jax": lambda: scipy_ops("jax")}
 
 
-def _load(f):
-    try:
-        return f()
-    except Exception as e:
-        print(f"(skipping a peer: {type(e).__name__}: {e})")
-        return None
-
-
 def run(sizes, dtypes, ops, budget):
-    jax_libs = {k: _load(f) for k, f in JAX_LIBS.items()}
-    eager = {k: _load(f) for k, f in EAGER_LIBS.items()}
+    jax_libs = {k: load_peer(f) for k, f in JAX_LIBS.items()}
+    eager = {k: load_peer(f) for k, f in EAGER_LIBS.items()}
     libs = [k for k, v in {**jax_libs, **eager}.items() if v is not None]
     rows, compile_rows = [], []
     for dtype in dtypes:
@@ -121,21 +113,7 @@ def run(sizes, dtypes, ops, budget):
             data = make_data(n, dtype)
             jdata = {k: jnp.asarray(v) for k, v in data.items()}
             for op in ops:
-                times, compiles = {}, {}
-                for lib, table in jax_libs.items():
-                    if table and op in table:
-                        fn, names = table[op]
-                        try:
-                            times[lib], compiles[lib] = time_jax(fn, *(jdata[k] for k in names.split()), budget=budget)
-                        except Exception as e:
-                            print(f"({lib} {op}: {type(e).__name__}: {str(e)[:80]})")
-                for lib, pair in eager.items():
-                    if pair and op in pair[0]:
-                        (fn, names), prep = pair[0][op], pair[1]
-                        try:
-                            times[lib], _ = median_seconds(fn, *prep(names, data), budget=budget)
-                        except Exception as e:
-                            print(f"({lib} {op}: {type(e).__name__}: {str(e)[:80]})")
+                times, compiles = measure_op(op, jax_libs, eager, data, jdata, budget)
                 others = [v for k, v in times.items() if k != "jaxquat"]
                 speedup = f"{min(others) / times['jaxquat']:.1f}×" if others and "jaxquat" in times else "—"
                 rows.append([op, f"{n:.0e}", dtype, *(fmt_ms(times.get(k)) for k in libs), speedup])

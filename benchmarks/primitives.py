@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)  # float64 rows; float32 rows use float32 inputs
 
 import jaxquat as jq  # noqa: E402
-from _harness import copy_bandwidth, fmt_ms, machine, median_seconds, print_table, time_jax  # noqa: E402
+from _harness import copy_bandwidth, fmt_ms, load_peer, machine, measure_op, print_table  # noqa: E402
 
 OPS = ["multiply", "rotate", "rotate_one", "slerp", "log", "exp", "grad_slerp"]
 # floats read + written per element, for the memory floor
@@ -144,18 +144,10 @@ JAX_LIBS = {"jaxquat": jaxquat_ops, "jaxlie": jaxlie_ops, "fastquat": fastquat_o
 EAGER_LIBS = {"scipy": lambda: scipy_ops("numpy"), "scipy-jax": lambda: scipy_ops("jax"), "numpy-quaternion": npquat_ops}
 
 
-def _load(factory):
-    try:
-        return factory()
-    except Exception as e:  # a peer that is not installed
-        print(f"(skipping a peer: {type(e).__name__}: {e})")
-        return None
-
-
 def run(sizes, dtypes, ops, budget):
     bandwidth = copy_bandwidth()
-    jax_libs = {k: _load(f) for k, f in JAX_LIBS.items()}
-    eager_libs = {k: _load(f) for k, f in EAGER_LIBS.items()}
+    jax_libs = {k: load_peer(f) for k, f in JAX_LIBS.items()}
+    eager_libs = {k: load_peer(f) for k, f in EAGER_LIBS.items()}
     libs = [k for k, v in {**jax_libs, **eager_libs}.items() if v is not None]
     rows, compile_rows = [], []
     for dtype in dtypes:
@@ -163,23 +155,7 @@ def run(sizes, dtypes, ops, budget):
             data = make_data(n, dtype)
             jdata = {k: jnp.asarray(v) for k, v in data.items()}
             for op in ops:
-                times, compiles = {}, {}
-                for lib, table in jax_libs.items():
-                    if table is None or op not in table:
-                        continue
-                    fn, names = table[op]
-                    try:
-                        times[lib], compiles[lib] = time_jax(fn, *(jdata[k] for k in names.split()), budget=budget)
-                    except Exception as e:
-                        print(f"({lib} {op}: {type(e).__name__}: {str(e)[:80]})")
-                for lib, pair in eager_libs.items():
-                    if pair is None or op not in pair[0]:
-                        continue
-                    (fn, names), prep = pair[0][op], pair[1]
-                    try:
-                        times[lib], _ = median_seconds(fn, *prep(names, data), budget=budget)
-                    except Exception as e:
-                        print(f"({lib} {op}: {type(e).__name__}: {str(e)[:80]})")
+                times, compiles = measure_op(op, jax_libs, eager_libs, data, jdata, budget)
                 floor = TRAFFIC[op] * n * np.dtype(dtype).itemsize / bandwidth
                 peers = [times[k] for k in ("jaxlie", "fastquat") if k in times]
                 speedup = f"{min(peers) / times['jaxquat']:.1f}×" if peers and "jaxquat" in times else "—"
