@@ -36,6 +36,7 @@ from ._layout import from_xyzw as from_xyzw, to_xyzw as to_xyzw
 from ._matrix import from_matrix as from_matrix, to_matrix as to_matrix
 from ._mean import mean as mean
 from ._random import random as random
+from . import fit as fit
 from ._rotvec import from_rotvec as from_rotvec, to_rotvec as to_rotvec
 from ._slerp import slerp as slerp
 

@@ -1,0 +1,10 @@
+"""Fitting orientations and poses to measured points: `jaxquat.fit.rotation`, `jaxquat.fit.pose`.
+
+Closed form (Horn) by default; iterative solvers from optimistix and jaxopt on the rotation
+manifold; weights, robust losses, batches, diagnostics and gradients through the fit.
+"""
+
+from ._api import pose as pose, rotation as rotation
+from ._iterative import SOLVERS as SOLVERS
+from ._result import FitResult as FitResult
+from ._robust import LOSSES as LOSSES

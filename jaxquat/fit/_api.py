@@ -1,0 +1,145 @@
+"""`jaxquat.fit.rotation` and `jaxquat.fit.pose`."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import ArrayLike
+
+from .._shapes import as_floats, batch_shape, check_last
+from . import _closed, _iterative, _robust
+from ._result import FitResult
+
+
+def _inputs(fn, source, target, weights):
+    if weights is None:
+        source, target = as_floats(source, target)
+        weights = jnp.ones(source.shape[:-1], source.dtype)
+    source, target, weights = as_floats(source, target, weights)
+    check_last(fn, "source", source, 3)
+    check_last(fn, "target", target, 3)
+    if source.ndim < 2:
+        raise ValueError(f"jaxquat.{fn}: `source` must have shape (..., M, 3), got shape {tuple(source.shape)}.")
+    shape = batch_shape(fn, source=source.shape[:-1], target=target.shape[:-1], weights=weights.shape)
+    b = lambda x, tail: jnp.broadcast_to(x, shape + tail)  # noqa: E731
+    return b(source, (3,)), b(target, (3,)), b(weights, ())
+
+
+def _default_tol(dtype):
+    return float(jnp.finfo(dtype).eps) ** 0.75  # 1.8e-12 in float64, 6.4e-6 in float32
+
+
+def _iterate(source, target, w, q, t, s, opts):
+    """vmap the single-problem solver over the flattened batch."""
+    batch = source.shape[:-2]
+    flat = lambda x, k: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
+    args = [flat(x, None) for x in (source, target, w, q, t, s)]
+    out = jax.vmap(lambda *a: _iterative.solve_one(*a, **opts))(*args)
+    return tuple(x.reshape(batch + x.shape[1:]) for x in out)
+
+
+def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_scale, irls_steps, init,
+         max_steps, rtol, atol, covariance, residuals, throw):
+    _iterative.check_solver(fn, solver)
+    _robust.check_loss(fn, loss)
+    source, target, w = _inputs(f"fit.{fn}", source, target, weights)
+    dtype = source.dtype
+    rtol = _default_tol(dtype) if rtol is None else rtol
+    atol = _default_tol(dtype) if atol is None else atol
+    if loss is None:
+        q, t, s, degenerate = _closed.solve(source, target, w, translation=translation, scale=scale)
+        steps = jnp.zeros(q.shape[:-1], jnp.int32)
+    else:
+        q, t, s, degenerate = _closed.irls(source, target, w, translation=translation, scale=scale,
+                                           loss=loss, loss_scale=loss_scale, rounds=irls_steps)
+        steps = jnp.full(q.shape[:-1], irls_steps, jnp.int32)
+    converged = jnp.ones(q.shape[:-1], bool)
+    if init is not None:
+        q = jnp.broadcast_to(jnp.asarray(init, dtype), q.shape)
+    if solver != "closed":
+        opts = dict(translation=translation, scale=scale, loss=loss, loss_scale=loss_scale, solver=solver,
+                    rtol=rtol, atol=atol, max_steps=max_steps)
+        q, t, s, converged, steps = _iterate(source, target, w, q, t, s, opts)
+        q = jnp.where(q[..., :1] < 0, -q, q)
+    r = _closed.residuals(q, t, s, source, target)
+    wsum = jnp.sum(w, axis=-1)
+    rms = jnp.sqrt(jnp.sum(w * jnp.sum(r * r, axis=-1), axis=-1) / jnp.where(wsum > 0, wsum, 1.0))
+    cov = None
+    if covariance:
+        batch = q.shape[:-1]
+        flat = lambda x: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
+        one = lambda *a: _iterative.covariance_one(*a, translation=translation, scale=scale)  # noqa: E731
+        cov = jax.vmap(one)(*(flat(x) for x in (q, t, s, source, target, w)))
+        cov = cov.reshape(batch + cov.shape[1:])
+    result = FitResult(quaternion=q, translation=t, scale=s, rms=rms, converged=converged, degenerate=degenerate,
+                       steps=steps.astype(jnp.int32), covariance=cov, residuals=r if residuals else None)
+    if throw:
+        result = eqx.error_if(result, ~converged | degenerate,
+                              f"jaxquat.fit.{fn}: the fit did not converge or the data are degenerate "
+                              "(pass throw=False and read result.converged / result.degenerate per problem).")
+    return result
+
+
+_COMMON_DOC = """
+    Args:
+        source: `(..., M, 3)` points in the source frame.
+        target: `(..., M, 3)` the same points measured in the target frame.
+        weights: `(..., M)` non-negative weights (None: all ones). Zero weight ignores a point,
+            so ragged batches can be padded. Weights enter linearly (not squared).
+        solver: `"closed"` (default; Horn's closed form), an optimistix solver
+            (`"levenberg-marquardt"`, `"gauss-newton"`, `"dogleg"`, `"bfgs"`, or any optimistix
+            least-squares solver or minimiser instance), or a jaxopt one (`"jaxopt-gauss-newton"`,
+            `"jaxopt-levenberg-marquardt"`, `"jaxopt-lbfgs"`). Iterative solvers work in a 3D
+            tangent chart (`q = exp(δ/2) q̂`) and start from the closed form (or `init`).
+        loss: None (least squares) or a robust loss `"huber"`, `"cauchy"`, `"geman-mcclure"`
+            with scale `loss_scale` (residual length where points start to count less).
+            Closed form: `irls_steps` rounds of reweighting; iterative: robust residuals.
+        init: optional `(..., 4)` starting rotation for an iterative solver.
+        max_steps, rtol, atol: iterative-solver limits; tolerances default to eps^(3/4).
+        covariance: also return the tangent-space covariance (see `FitResult`).
+        residuals: also return the `(..., M, 3)` residual vectors.
+        throw: raise (via `eqx.error_if`) if any problem is degenerate or unconverged. Under
+            `vmap` this aborts the whole batch: the default False reports per problem instead.
+
+    Returns:
+        A `FitResult` with `quaternion`, `translation`, `scale`, `rms`, `converged`,
+        `degenerate`, `steps` (and `covariance`, `residuals` on request). Differentiable with
+        respect to source, target and weights: the closed form through its top eigenpair, the
+        iterative solvers by implicit differentiation at the optimum (correct only where
+        `converged`).
+"""
+
+
+def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None, *, solver="closed",
+             loss: str | None = None, loss_scale: float = 1.0, irls_steps: int = 10, init=None,
+             max_steps: int = 100, rtol: float | None = None, atol: float | None = None,
+             covariance: bool = False, residuals: bool = False, throw: bool = False) -> FitResult:
+    """The rotation that best maps `source` onto `target`: unit q minimising `Σ wᵢ ‖rotate(q, sourceᵢ) − targetᵢ‖²`.
+
+    (SciPy's `Rotation.align_vectors(target, source, weights)` solves the same problem.)
+    `degenerate` is set when all weighted source vectors are parallel or zero.
+    """
+    return _fit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
+                loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
+                covariance=covariance, residuals=residuals, throw=throw)
+
+
+def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None, *, scale: bool = False,
+         solver="closed", loss: str | None = None, loss_scale: float = 1.0, irls_steps: int = 10, init=None,
+         max_steps: int = 100, rtol: float | None = None, atol: float | None = None, covariance: bool = False,
+         residuals: bool = False, throw: bool = False) -> FitResult:
+    """Rotation q, translation t (and scale s if `scale=True`) minimising `Σ wᵢ ‖s·rotate(q, sourceᵢ) + t − targetᵢ‖²`.
+
+    With `scale=True` this is Umeyama's similarity alignment (as used to align trajectories).
+    `degenerate` is set when all weighted points lie on one line.
+    """
+    return _fit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
+                loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
+                covariance=covariance, residuals=residuals, throw=throw)
+
+
+rotation.__doc__ += _COMMON_DOC
+pose.__doc__ += _COMMON_DOC
+del np

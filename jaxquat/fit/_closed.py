@@ -1,0 +1,93 @@
+"""Closed-form fits: Horn's quaternion method with centroids and Umeyama's scale, plus IRLS.
+
+Horn (1987): with centred source `a` and target `b` and the weighted cross-covariance
+`S = Σ wᵢ aᵢ bᵢᵀ`, the unit q maximising `Σ wᵢ bᵢ · rotate(q, aᵢ)` is the top eigenvector of
+the symmetric 4×4 matrix
+
+    N = [[Sxx+Syy+Szz, Syz−Szy,      Szx−Sxz,      Sxy−Syx    ],
+         [Syz−Szy,     Sxx−Syy−Szz,  Sxy+Syx,      Szx+Sxz    ],
+         [Szx−Sxz,     Sxy+Syx,     −Sxx+Syy−Szz,  Syz+Szy    ],
+         [Sxy−Syx,     Szx+Sxz,      Syz+Szy,     −Sxx−Syy+Szz]]
+
+and its eigenvalue λ is that maximum, so Umeyama's least-squares scale is `λ / Σ wᵢ ‖aᵢ‖²` and
+the translation `b̄ − s R ā`. It always returns a rotation (never a reflection, unlike plain
+Kabsch). Weights enter the centroids and S linearly (not w², which moves the optimum).
+The derivative goes through the top eigenpair only (`jaxquat._eig`), so it is finite and
+correct for isotropic point sets, where autodiff through `eigh`/`svd` is NaN.
+> B. K. P. Horn, "Closed-form solution of absolute orientation using unit quaternions",
+> JOSA A 4(4), 1987. S. Umeyama, IEEE TPAMI 13(4), 1991.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .._algebra import rotate
+from .._eig import top_eigh
+from . import _robust
+
+
+def _horn_matrix(s):
+    sxx, sxy, sxz = s[..., 0, 0], s[..., 0, 1], s[..., 0, 2]
+    syx, syy, syz = s[..., 1, 0], s[..., 1, 1], s[..., 1, 2]
+    szx, szy, szz = s[..., 2, 0], s[..., 2, 1], s[..., 2, 2]
+    rows = [
+        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+    ]
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def _centroid(x, w, wsum):
+    return jnp.einsum("...m,...mi->...i", w, x) / wsum[..., None]
+
+
+def _is_degenerate(a, w, wsum, n_matrix, lam):
+    """Rank < 2 of the weighted source scatter, no weight, or a repeated top eigenvalue of N."""
+    scatter = jnp.einsum("...m,...mi,...mj->...ij", w, a, a)
+    e = jnp.linalg.eigvalsh(scatter)
+    eps = jnp.finfo(a.dtype).eps
+    flat = e[..., 1] <= 1e3 * eps * jnp.maximum(e[..., 2], jnp.finfo(a.dtype).tiny)
+    from .._eig import top_gap
+
+    not_unique = top_gap(n_matrix) <= 1e3 * eps * jnp.maximum(jnp.abs(lam), jnp.finfo(a.dtype).tiny)
+    return flat | not_unique | (wsum <= 0)
+
+
+def solve(source, target, w, *, translation: bool, scale: bool):
+    """Weighted closed-form fit. Returns (q, t, s, degenerate)."""
+    wsum = jnp.sum(w, axis=-1)
+    wsafe = jnp.where(wsum > 0, wsum, 1.0)
+    if translation:
+        mu_a, mu_b = _centroid(source, w, wsafe), _centroid(target, w, wsafe)
+        a, b = source - mu_a[..., None, :], target - mu_b[..., None, :]
+    else:
+        mu_a = mu_b = jnp.zeros(source.shape[:-2] + (3,), source.dtype)
+        a, b = source, target
+    n_matrix = _horn_matrix(jnp.einsum("...m,...mi,...mj->...ij", w, a, b))
+    lam, q = top_eigh(n_matrix)
+    q = jnp.where(q[..., :1] < 0, -q, q)
+    if scale:
+        spread = jnp.einsum("...m,...mi,...mi->...", w, a, a)
+        s = lam / jnp.where(spread > 0, spread, 1.0)
+    else:
+        s = jnp.ones(q.shape[:-1], q.dtype)
+    t = mu_b - s[..., None] * rotate(q, mu_a) if translation else mu_b
+    return q, t, s, _is_degenerate(a, w, wsum, n_matrix, lam)
+
+
+def residuals(q, t, s, source, target):
+    """`s · rotate(q, sourceᵢ) + t − targetᵢ`, shape (..., M, 3)."""
+    return s[..., None, None] * rotate(q[..., None, :], source) + t[..., None, :] - target
+
+
+def irls(source, target, w, *, translation, scale, loss, loss_scale, rounds):
+    """Iteratively reweighted closed form: `rounds` fixed re-solves with weights w·ρ'(e)."""
+    q, t, s, degenerate = solve(source, target, w, translation=translation, scale=scale)
+    for _ in range(rounds):  # a fixed, small number of rounds: unrolled, jit/vmap friendly
+        e = jnp.sum(residuals(q, t, s, source, target) ** 2, axis=-1)
+        q, t, s, degenerate = solve(source, target, w * _robust.weight(loss, e, loss_scale),
+                                    translation=translation, scale=scale)
+    return q, t, s, degenerate

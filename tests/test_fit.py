@@ -1,0 +1,246 @@
+"""jaxquat.fit: closed form against SciPy and a hand-written Umeyama, iterative solvers, robust
+losses, degeneracy, gradients through the fit, covariance, batching, real data."""
+
+import numpy as np
+import jax
+import jax.numpy as jnp
+import pytest
+from jax.test_util import check_grads
+from scipy.spatial.transform import Rotation
+
+import jaxquat as jq
+from helpers import assert_close, assert_quat_close, from_scipy, random_quats
+from tum import load_tum
+
+ITERATIVE = ["levenberg-marquardt", "gauss-newton", "dogleg", "bfgs",
+             "jaxopt-gauss-newton", "jaxopt-levenberg-marquardt", "jaxopt-lbfgs"]
+
+
+def _problem(rng, b=(), m=40, noise=0.0, scale=1.0, translation=(0.0, 0.0, 0.0)):
+    src = rng.normal(size=b + (m, 3))
+    q = random_quats(rng, int(np.prod(b)) or 1).reshape(b + (4,))
+    r = [Rotation.from_quat(qq[[1, 2, 3, 0]]) for qq in q.reshape(-1, 4)]
+    tgt = np.stack([scale * ri.apply(s) for ri, s in zip(r, src.reshape(-1, m, 3))]).reshape(src.shape)
+    tgt = tgt + np.asarray(translation) + noise * rng.normal(size=src.shape)
+    return src, tgt, q
+
+
+def umeyama(src, tgt, w, with_scale):
+    """Hand-written weighted Umeyama (SVD) in float64 NumPy: the independent oracle."""
+    w = w / w.sum()
+    mu_a, mu_b = w @ src, w @ tgt
+    a, b = src - mu_a, tgt - mu_b
+    cov = (w[:, None] * b).T @ a
+    u, d, vt = np.linalg.svd(cov)
+    s_fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    r = u @ s_fix @ vt
+    s = np.trace(np.diag(d) @ s_fix) / np.sum(w * np.sum(a * a, axis=1)) if with_scale else 1.0
+    return r, mu_b - s * r @ mu_a, s
+
+
+def test_rotation_matches_scipy_align_vectors(dtype):
+    rng = np.random.default_rng(0)
+    src, tgt, _ = _problem(rng, m=30, noise=0.05)
+    w = rng.random(30)
+    res = jq.fit.rotation(jnp.asarray(src, dtype), jnp.asarray(tgt, dtype), jnp.asarray(w, dtype))
+    ref, _ = Rotation.align_vectors(tgt, src, weights=w)
+    assert res.quaternion.dtype == dtype
+    assert_quat_close(res.quaternion, from_scipy(ref), 1e-5 if dtype == jnp.float32 else 1e-12)
+    assert bool(res.converged) and not bool(res.degenerate)
+    assert_close(res.translation, np.zeros(3), 0.0)
+    assert_close(res.scale, 1.0, 0.0)
+
+
+@pytest.mark.parametrize("with_scale", [False, True])
+def test_pose_matches_hand_written_umeyama_on_tum_positions(x64, with_scale):
+    _, pos, _ = load_tum()
+    rng = np.random.default_rng(1)
+    q_true = random_quats(rng, 1)[0]
+    tgt = (1.7 if with_scale else 1.0) * Rotation.from_quat(q_true[[1, 2, 3, 0]]).apply(pos) + [0.4, -2.0, 1.1]
+    tgt = tgt + 0.002 * rng.normal(size=tgt.shape)
+    w = rng.random(len(pos))
+    res = jq.fit.pose(jnp.asarray(pos), jnp.asarray(tgt), jnp.asarray(w), scale=with_scale)
+    r, t, s = umeyama(pos, tgt, w, with_scale)
+    assert_close(jq.to_matrix(res.quaternion), r, 1e-9)
+    assert_close(res.translation, t, 1e-9)
+    assert_close(res.scale, s, 1e-9)
+    assert float(jq.angle_between(res.quaternion, q_true)) < 1e-3
+
+
+@pytest.mark.parametrize("solver", ITERATIVE)
+def test_iterative_solvers_agree_with_closed_form(x64, solver):
+    rng = np.random.default_rng(2)
+    src, tgt, _ = _problem(rng, b=(4,), m=25, scale=1.3, translation=(1.0, -1.0, 0.5))
+    tgt[2:] += 0.05 * rng.normal(size=tgt[2:].shape)  # two noise-free problems, two noisy ones
+    closed = jq.fit.pose(src, tgt, scale=True)
+    # the closed-form start, and a start 60° away from it
+    start = jq.multiply(jq.from_axis_angle(jnp.array([1.0, 1.0, 0.0]), jnp.array([0.0, 0.0, 1.0, 1.0])), closed.quaternion)
+    it = jq.fit.pose(src, tgt, scale=True, solver=solver, init=start, max_steps=200)
+    assert np.all(np.asarray(it.converged))
+    # least-squares solvers reach 1e-10 rad; minimisers (BFGS, L-BFGS) see only the objective,
+    # whose rounding (1e-16 relative) limits the argument to ~sqrt of that on a noisy problem
+    minimiser = solver in ("bfgs", "jaxopt-lbfgs")
+    assert float(jnp.max(jq.angle_between(it.quaternion, closed.quaternion))) < (2e-9 if minimiser else 1e-10)
+    assert_close(it.translation, closed.translation, 1e-8)
+    assert_close(it.scale, closed.scale, 1e-9 if minimiser else 1e-10)
+
+
+def test_zero_weights_drop_points_so_batches_can_be_padded(dtype):
+    rng = np.random.default_rng(3)
+    src, tgt, _ = _problem(rng, m=20, noise=0.01)
+    pad_src = np.concatenate([src, 100 * rng.normal(size=(5, 3))])
+    pad_tgt = np.concatenate([tgt, 100 * rng.normal(size=(5, 3))])
+    w = np.r_[np.ones(20), np.zeros(5)]
+    a = jq.fit.pose(jnp.asarray(pad_src, dtype), jnp.asarray(pad_tgt, dtype), jnp.asarray(w, dtype))
+    b = jq.fit.pose(jnp.asarray(src, dtype), jnp.asarray(tgt, dtype))
+    tol = 1e-5 if dtype == jnp.float32 else 1e-12
+    assert_quat_close(a.quaternion, b.quaternion, tol)
+    assert_close(a.translation, b.translation, 10 * tol)
+    assert_close(a.rms, b.rms, 10 * tol)
+
+
+def test_degenerate_data_are_flagged_and_finite(x64):
+    line = np.outer(np.linspace(-1, 1, 10), [0.3, 0.5, -0.2])
+    q = jq.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), 0.7)
+    tgt = jq.rotate(q, line)
+    for res in (jq.fit.pose(line, tgt), jq.fit.pose(line + 1.0, tgt + 2.0, scale=True),
+                jq.fit.rotation(line, tgt), jq.fit.rotation(line, tgt, solver="levenberg-marquardt")):
+        assert bool(res.degenerate)
+        for x in (res.quaternion, res.translation, res.scale, res.rms):
+            assert np.all(np.isfinite(np.asarray(x)))
+    # all weights zero
+    res = jq.fit.pose(line, tgt, jnp.zeros(10))
+    assert bool(res.degenerate) and np.all(np.isfinite(np.asarray(res.quaternion)))
+    # a rotation from two non-parallel vectors is determined; a plane of points too
+    assert not bool(jq.fit.rotation(np.eye(3)[:2], np.asarray(jq.rotate(q, np.eye(3)[:2]))).degenerate)
+    plane = np.random.default_rng(0).normal(size=(10, 3)) * [1, 1, 0]
+    assert not bool(jq.fit.pose(plane, np.asarray(jq.rotate(q, plane))).degenerate)
+
+
+def test_coplanar_noisy_data_give_rotations_never_reflections(x64):
+    rng = np.random.default_rng(4)
+    src = rng.normal(size=(200, 6, 3)) * [1, 1, 0]
+    tgt = src * [1, 1, -1] + 0.05 * rng.normal(size=src.shape)  # a reflection plus noise
+    q = jq.fit.pose(src, tgt).quaternion
+    det = np.linalg.det(np.asarray(jq.to_matrix(q)))
+    assert_close(det, np.ones(200), 1e-12)
+
+
+@pytest.mark.parametrize("loss", ["huber", "cauchy", "geman-mcclure"])
+def test_robust_fit_recovers_rotation_with_30_percent_outliers(x64, loss):
+    rng = np.random.default_rng(5)
+    b, m, sigma = 50, 40, 0.01
+    src, tgt, q_true = _problem(rng, b=(b,), m=m, noise=sigma, translation=(0.5, 0.2, -0.3))
+    outlier = rng.random((b, m)) < 0.3
+    tgt = np.where(outlier[..., None], tgt + rng.normal(size=tgt.shape) * 3.0, tgt)
+    plain = jq.fit.pose(src, tgt)
+    inliers = jq.fit.pose(src, tgt, (~outlier).astype(float))  # the oracle that knows the outliers
+    robust = jq.fit.pose(src, tgt, loss=loss, loss_scale=3 * sigma, irls_steps=20)
+    err = lambda r: np.asarray(jq.angle_between(r.quaternion, q_true))  # noqa: E731
+    assert np.median(err(plain)) > 20 * np.median(err(inliers))  # outliers ruin the plain fit
+    if loss == "huber":  # convex: it bounds the outliers' pull but does not reject them
+        assert np.median(err(robust)) < 0.2 * np.median(err(plain))
+        return
+    assert np.median(err(robust)) < 1.5 * np.median(err(inliers))  # redescending: within the noise
+    assert np.max(np.asarray(jq.angle_between(robust.quaternion, inliers.quaternion))) < 5e-3
+    if loss == "cauchy":  # robust residuals in an iterative solver, started from the IRLS fit
+        it = jq.fit.pose(src, tgt, loss=loss, loss_scale=3 * sigma, irls_steps=20, solver="levenberg-marquardt")
+        assert np.median(err(it)) < 1.5 * np.median(err(inliers))
+
+
+def _grad_problem():
+    rng = np.random.default_rng(6)
+    src, tgt, _ = _problem(rng, m=12, noise=0.05, scale=1.2, translation=(0.3, 0.1, 0.2))
+    return jnp.asarray(src), jnp.asarray(tgt), jnp.asarray(rng.random(12) + 0.5)
+
+
+def _fit_outputs(solver, scale=True):
+    def f(src, tgt, w):
+        r = jq.fit.pose(src, tgt, w, scale=scale, solver=solver)
+        return jnp.concatenate([r.quaternion, r.translation, r.scale[None]])
+
+    return f
+
+
+def test_closed_form_gradients_match_finite_differences(x64):
+    check_grads(jax.jit(_fit_outputs("closed")), _grad_problem(), order=2, modes=("fwd", "rev"), eps=1e-6, atol=1e-6, rtol=1e-6)
+
+
+def test_gradient_finite_and_correct_for_isotropic_cube(x64):
+    cube = jnp.asarray(np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float))
+    q = jq.from_axis_angle(jnp.array([0.2, 0.3, 0.9]), 0.8)
+    tgt = jq.rotate(q, cube)
+    f = jax.jit(lambda t: jq.fit.rotation(cube, t).quaternion)
+    jac = jax.jacfwd(f)(tgt)
+    assert np.all(np.isfinite(np.asarray(jac)))
+    check_grads(f, (tgt,), order=2, modes=("fwd", "rev"), eps=1e-6, atol=1e-6, rtol=1e-6)
+
+
+@pytest.mark.parametrize("solver", ["levenberg-marquardt", "jaxopt-gauss-newton"])
+def test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap(x64, solver):
+    src, tgt, w = _grad_problem()
+    batch = lambda x: jnp.stack([x, 1.01 * x])  # noqa: E731
+    closed = jax.vmap(jax.jacrev(_fit_outputs("closed"), argnums=(0, 1, 2)))(batch(src), batch(tgt), batch(w))
+    it = jax.vmap(jax.jacrev(_fit_outputs(solver), argnums=(0, 1, 2)))(batch(src), batch(tgt), batch(w))
+    for a, b in zip(jax.tree_util.tree_leaves(it), jax.tree_util.tree_leaves(closed)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-7, rtol=1e-6)
+
+
+def test_unconverged_iterative_fit_is_reported(x64):
+    src, tgt, w = _grad_problem()
+    start = jq.from_axis_angle(jnp.array([1.0, 0.0, 0.0]), 2.5)
+    res = jq.fit.pose(src, tgt, w, solver="gauss-newton", init=start, max_steps=2)
+    assert not bool(res.converged)
+    assert int(res.steps) == 4  # two steps in each of the two (re-centred) solves
+
+
+def test_throw_raises_on_degenerate(x64):
+    line = np.outer(np.linspace(-1, 1, 10), [0.3, 0.5, -0.2])
+    with pytest.raises(Exception, match="degenerate"):
+        jq.fit.pose(line, line, throw=True).quaternion.block_until_ready()
+
+
+@pytest.mark.parametrize("kind", ["rotation", "pose"])
+def test_covariance_matches_spread_of_resampled_fits(x64, kind):
+    rng = np.random.default_rng(7)
+    m, sigma, trials = 30, 0.02, 3000
+    src = rng.normal(size=(m, 3)) * [1.0, 0.6, 0.3]
+    q_true = random_quats(rng, 1)[0]
+    clean = Rotation.from_quat(q_true[[1, 2, 3, 0]]).apply(src) + (0.3 if kind == "pose" else 0.0)
+    tgt = clean + sigma * rng.normal(size=(trials, m, 3))
+    fit = getattr(jq.fit, kind)
+    res = fit(np.broadcast_to(src, tgt.shape), tgt, covariance=True)
+    delta = np.asarray(jq.to_rotvec(jq.multiply(res.quaternion, jq.conjugate(jnp.asarray(q_true)))))
+    spread = np.cov(delta.T)
+    predicted = np.mean(np.asarray(res.covariance)[:, :3, :3], axis=0)
+    assert res.covariance.shape == (trials, 3, 3) if kind == "rotation" else (trials, 6, 6)
+    rel = np.abs(np.diag(spread) - np.diag(predicted)) / np.diag(spread)
+    assert np.all(rel < 0.15), (np.diag(spread), np.diag(predicted))
+
+
+def test_batch_equals_loop_and_vmap_and_residuals(dtype):
+    rng = np.random.default_rng(8)
+    src, tgt, _ = _problem(rng, b=(3, 2), m=15, noise=0.02, translation=(1.0, 0, 0))
+    src, tgt = jnp.asarray(src, dtype), jnp.asarray(tgt, dtype)
+    res = jq.fit.pose(src, tgt, residuals=True)
+    assert res.quaternion.shape == (3, 2, 4) and res.residuals.shape == (3, 2, 15, 3)
+    one = jq.fit.pose(src[1, 0], tgt[1, 0])
+    tol = 1e-5 if dtype == jnp.float32 else 1e-12
+    assert_quat_close(res.quaternion[1, 0], one.quaternion, tol)
+    mapped = jax.vmap(jax.vmap(lambda a, b: jq.fit.pose(a, b).quaternion))(src, tgt)
+    assert_quat_close(res.quaternion, mapped, tol)
+    rms = np.sqrt(np.mean(np.sum(np.asarray(res.residuals, np.float64) ** 2, -1), -1))
+    assert_close(res.rms, rms, 10 * tol)
+    jitted = jax.jit(lambda a, b: jq.fit.pose(a, b, solver="levenberg-marquardt"))(src, tgt)
+    assert_quat_close(jitted.quaternion, res.quaternion, 1e-4 if dtype == jnp.float32 else 1e-10)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match=r"fit\.pose: `source` must have shape \(\.\.\., 3\)"):
+        jq.fit.pose(jnp.ones((5, 4)), jnp.ones((5, 3)))
+    with pytest.raises(ValueError, match=r"fit\.rotation: batch shapes do not broadcast"):
+        jq.fit.rotation(jnp.ones((5, 3)), jnp.ones((4, 3)))
+    with pytest.raises(ValueError, match="fit.pose: solver must be"):
+        jq.fit.pose(jnp.ones((5, 3)), jnp.ones((5, 3)), solver="newton")
+    with pytest.raises(ValueError, match="fit.pose: loss must be"):
+        jq.fit.pose(jnp.ones((5, 3)), jnp.ones((5, 3)), loss="l1")
