@@ -18,8 +18,8 @@ def test_readme_tour_runs():
         exec(compile(block, "README.md", "exec"), {})
 
 
-def test_demo_prints_finite_slerp_gradient_at_equal_endpoints():
-    out = subprocess.run([sys.executable, "-m", "jaxquat"], capture_output=True, text=True, timeout=300, check=True).stdout
+def test_slerp_demo_prints_finite_gradient_at_equal_endpoints():
+    out = subprocess.run([sys.executable, "-m", "jaxquat", "slerp"], capture_output=True, text=True, timeout=300, check=True).stdout
     assert "d slerp / d t       = [0. 0. 0. 0.]" in out
     assert "nan" in out.split("naive")[1]  # the naive formula is shown failing ...
     assert "jaxquat: value [1. 0. 0. 0.]" in out  # ... and jaxquat not
