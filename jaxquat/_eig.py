@@ -41,7 +41,8 @@ def _top_eigh_jvp(primals, tangents):
     dlam = jnp.einsum("...i,...i->...", v, dav)
     n = a.shape[-1]
     simple = top_gap(a) > n * jnp.finfo(a.dtype).eps * jnp.maximum(jnp.abs(lam), 1.0)
-    b = lam[..., None, None] * jnp.eye(n, dtype=a.dtype) - a + v[..., :, None] * v[..., None, :]
-    b = jnp.where(simple[..., None, None], b, jnp.eye(n, dtype=a.dtype))
+    eye = jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)
+    b = lam[..., None, None] * eye - a + v[..., :, None] * v[..., None, :]
+    b = jnp.where(simple[..., None, None], b, eye)
     dv = jnp.linalg.solve(b, (dav - v * dlam[..., None])[..., None])[..., 0]
     return (lam, v), (dlam, jnp.where(simple[..., None], dv, 0.0))

@@ -8,3 +8,4 @@ from ._api import pose as pose, rotation as rotation
 from ._iterative import SOLVERS as SOLVERS
 from ._result import FitResult as FitResult
 from ._robust import LOSSES as LOSSES
+from ._trajectory import TrajectoryResult as TrajectoryResult, trajectory as trajectory
