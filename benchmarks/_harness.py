@@ -20,8 +20,8 @@ def median_seconds(fn, *args, repeats=None, budget=1.0):
     t0 = time.perf_counter()
     jax.block_until_ready(fn(*args))
     first = time.perf_counter() - t0
-    if repeats is None:
-        repeats = int(np.clip(budget / max(first, 1e-6), 3, 50))
+    if repeats is None:  # at least 3 repeats, unless one call alone exceeds the budget
+        repeats = int(np.clip(budget / max(first, 1e-6), 1 if first > budget else 3, 50))
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
