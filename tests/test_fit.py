@@ -270,3 +270,13 @@ def test_trajectory_fit_recovers_known_keyframes(x64, method):
     # gradient of the fitted keys with respect to the observations flows (implicit) and is finite
     g = jax.grad(lambda tg: jnp.sum(jq.fit.trajectory(key_times, times, source, tg, method=method).keys[:, 1]))(jnp.asarray(target))
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
+
+
+def test_float32_iterative_fit_with_x64_enabled(x64):
+    """Regression: float32 data under jax_enable_x64 (optimistix's damping came out float64)."""
+    rng = np.random.default_rng(10)
+    src, tgt, _ = _problem(rng, b=(3,), m=10, noise=0.01)
+    res = jq.fit.pose(jnp.asarray(src, jnp.float32), jnp.asarray(tgt, jnp.float32), solver="levenberg-marquardt")
+    assert res.quaternion.dtype == jnp.float32 and np.all(np.asarray(res.converged))
+    closed = jq.fit.pose(jnp.asarray(src, jnp.float32), jnp.asarray(tgt, jnp.float32))
+    assert float(jnp.max(jq.angle_between(res.quaternion, closed.quaternion))) < 1e-5

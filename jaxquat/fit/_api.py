@@ -120,6 +120,14 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
 
     (SciPy's `Rotation.align_vectors(target, source, weights)` solves the same problem.)
     `degenerate` is set when all weighted source vectors are parallel or zero.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> q = jq.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), 0.5)
+        >>> src = jnp.eye(3)
+        >>> res = jq.fit.rotation(src, jq.rotate(q, src))
+        >>> print(jq.angle(res.quaternion), res.converged, res.degenerate)
+        0.5 True False
     """
     return _fit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
@@ -134,6 +142,15 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
 
     With `scale=True` this is Umeyama's similarity alignment (as used to align trajectories).
     `degenerate` is set when all weighted points lie on one line.
+
+    Example:
+        >>> import jax, jaxquat as jq, jax.numpy as jnp
+        >>> src = jax.random.normal(jax.random.key(0), (1000, 20, 3))  # 1000 problems at once
+        >>> q = jq.random(jax.random.key(1), (1000,))
+        >>> tgt = 2.0 * jq.rotate(q[:, None], src) + jnp.array([1.0, 2.0, 3.0])
+        >>> res = jq.fit.pose(src, tgt, scale=True)
+        >>> print(res.quaternion.shape, bool(jnp.allclose(res.scale, 2.0, atol=1e-4)))
+        (1000, 4) True
     """
     return _fit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,

@@ -88,6 +88,13 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     starts at (nearly) the optimum, costs a few steps, and removes early stops of some solvers
     (optimistix Dogleg stopped 2e-10 rad short, whatever its tolerances, from a 60° start).
     """
+    dtype = source.dtype
+    if jax.config.jax_enable_x64 and dtype != jnp.float64:
+        # optimistix 0.1.0 builds Levenberg–Marquardt's damping in float64 whenever x64 is on,
+        # which breaks its linear solve for float32 data: solve in float64, return float32.
+        up = tuple(jnp.asarray(x, jnp.float64) for x in (source, target, w, q0, t0, s0))
+        q, t, s, converged, steps = solve_one(*up, **opts)
+        return q.astype(dtype), t.astype(dtype), s.astype(dtype), converged, steps
     q, t, s, _, steps1 = _solve_in_chart(source, target, w, q0, t0, s0, **opts)
     q, t, s, converged, steps2 = _solve_in_chart(source, target, w, q, t, s, **opts)
     return q, t, s, converged, steps1 + steps2
