@@ -147,7 +147,7 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
         >>> import jax, jaxquat as jq, jax.numpy as jnp
         >>> src = jax.random.normal(jax.random.key(0), (1000, 20, 3))  # 1000 problems at once
         >>> q = jq.random(jax.random.key(1), (1000,))
-        >>> tgt = 2.0 * jq.rotate(q[:, None], src) + jnp.array([1.0, 2.0, 3.0])
+        >>> tgt = 2.0 * jq.rotate(q[:, None], src) + jnp.array([[[1.0, 2.0, 3.0]]])
         >>> res = jq.fit.pose(src, tgt, scale=True)
         >>> print(res.quaternion.shape, bool(jnp.allclose(res.scale, 2.0, atol=1e-4)))
         (1000, 4) True
