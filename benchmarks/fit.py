@@ -22,6 +22,9 @@ import jaxquat as jq  # noqa: E402
 from _harness import fmt_ms, machine, median_seconds, print_table, time_jax  # noqa: E402
 
 
+COLUMNS = ["jaxquat closed", "jaxquat LM", "SVD Kabsch (jit+vmap)", "SciPy loop", "roma"]
+
+
 def make_problem(b, m, dtype, seed=0):
     rng = np.random.default_rng(seed)
     q = rng.normal(size=(b, 4))
@@ -89,12 +92,11 @@ def run(batches, points, dtypes, budget, iterative_max_points):
                     cells["roma"], _ = median_seconds(lambda: roma.rigid_points_registration(ts, tt), budget=budget)
                     rr = roma.rigid_points_registration(ts, tt)[0].numpy()
                     errs["roma"] = np.median(angle_errors(jq.from_matrix(jnp.asarray(rr, jnp.float64)), q_true))
-                names = list(cells)
-                rows.append([f"{b}", f"{m}", dtype] + [f"{fmt_ms(cells[k])} ({errs[k]:.1e})" for k in names])
-                compile_rows.append([f"{b}", f"{m}", dtype] + [f"{comp.get(k, float('nan')):.2f}" for k in ("closed", "LM", "svd")])
-                header = names
+                names = COLUMNS
+                rows.append([f"{b}", f"{m}", dtype] + [f"{fmt_ms(cells[k])} ({errs[k]:.1e})" if k in cells else "—" for k in names])
+                compile_rows.append([f"{b}", f"{m}", dtype] + [(f"{comp[k]:.2f}" if k in comp else "—") for k in ("closed", "LM", "svd")])
     print(f"\nMachine: {machine()}\n\nMedian ms per call (median rotation error, rad), B problems × M points:\n")
-    print_table(["B", "M", "dtype", *header], rows)
+    print_table(["B", "M", "dtype", *COLUMNS], rows)
     print("\nCompile time, s:\n")
     print_table(["B", "M", "dtype", "closed", "LM", "SVD"], compile_rows)
 

@@ -21,28 +21,23 @@ import jax.numpy as jnp
 
 @jax.custom_jvp
 def top_eigh(a):
-    """`(λ_max, v)` of symmetric `a` `(..., n, n)`; `v` is unit, its sign unspecified."""
+    """`(λ_max, v, gap)` of symmetric `a` `(..., n, n)`: `v` unit (sign unspecified) and
+    `gap = λ₁ − λ₂` (no derivative; it tells whether the top pair is unique)."""
     w, u = jnp.linalg.eigh(a)
-    return w[..., -1], u[..., :, -1]
-
-
-def top_gap(a):
-    """`λ₁ − λ₂`, the gap below the top eigenvalue (no derivative)."""
-    w = jnp.linalg.eigvalsh(jax.lax.stop_gradient(a))
-    return w[..., -1] - w[..., -2]
+    return w[..., -1], u[..., :, -1], w[..., -1] - w[..., -2]
 
 
 @top_eigh.defjvp
 def _top_eigh_jvp(primals, tangents):
     (a,), (da,) = primals, tangents
-    lam, v = top_eigh(a)
+    lam, v, gap = top_eigh(a)
     da = 0.5 * (da + jnp.swapaxes(da, -1, -2))
     dav = jnp.einsum("...ij,...j->...i", da, v)
     dlam = jnp.einsum("...i,...i->...", v, dav)
     n = a.shape[-1]
-    simple = top_gap(a) > n * jnp.finfo(a.dtype).eps * jnp.maximum(jnp.abs(lam), 1.0)
+    simple = jax.lax.stop_gradient(gap) > n * jnp.finfo(a.dtype).eps * jnp.maximum(jnp.abs(lam), 1.0)
     eye = jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)
     b = lam[..., None, None] * eye - a + v[..., :, None] * v[..., None, :]
     b = jnp.where(simple[..., None, None], b, eye)
     dv = jnp.linalg.solve(b, (dav - v * dlam[..., None])[..., None])[..., 0]
-    return (lam, v), (dlam, jnp.where(simple[..., None], dv, 0.0))
+    return (lam, v, gap), (dlam, jnp.where(simple[..., None], dv, 0.0), jnp.zeros_like(gap))

@@ -45,5 +45,5 @@ def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
     weights = jnp.broadcast_to(weights, batch)
     unit = q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
     a = jnp.einsum("...m,...mi,...mj->...ij", weights, unit, unit)
-    _, v = top_eigh(a)
+    _, v, _ = top_eigh(a)
     return jnp.where(v[..., :1] < 0, -v, v)

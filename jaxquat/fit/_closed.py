@@ -44,15 +44,19 @@ def _centroid(x, w, wsum):
     return jnp.einsum("...m,...mi->...i", w, x) / wsum[..., None]
 
 
-def _is_degenerate(a, w, wsum, n_matrix, lam):
-    """Rank < 2 of the weighted source scatter, no weight, or a repeated top eigenvalue of N."""
-    scatter = jnp.einsum("...m,...mi,...mj->...ij", w, a, a)
-    e = jnp.linalg.eigvalsh(scatter)
-    eps = jnp.finfo(a.dtype).eps
-    flat = e[..., 1] <= 1e3 * eps * jnp.maximum(e[..., 2], jnp.finfo(a.dtype).tiny)
-    from .._eig import top_gap
+def _is_degenerate(a, w, wsum, lam, gap):
+    """Rank < 2 of the weighted source scatter C, no weight, or a repeated top eigenvalue of N.
 
-    not_unique = top_gap(n_matrix) <= 1e3 * eps * jnp.maximum(jnp.abs(lam), jnp.finfo(a.dtype).tiny)
+    Rank < 2 ⇔ e₁e₂ + e₁e₃ + e₂e₃ = (tr(C)² − tr(C²))/2 ≈ 0 relative to tr(C)²: the second
+    invariant of C, which costs no eigendecomposition (it lies within 3× of e₁e₂).
+    """
+    c = jnp.einsum("...m,...mi,...mj->...ij", w, a, a)
+    tr = jnp.trace(c, axis1=-2, axis2=-1)
+    c2 = 0.5 * (tr * tr - jnp.sum(c * c, axis=(-2, -1)))
+    eps = jnp.finfo(a.dtype).eps
+    tiny = jnp.finfo(a.dtype).tiny
+    flat = c2 <= 1e3 * eps * jnp.maximum(tr * tr, tiny)
+    not_unique = gap <= 1e3 * eps * jnp.maximum(jnp.abs(lam), tiny)
     return flat | not_unique | (wsum <= 0)
 
 
@@ -67,7 +71,7 @@ def solve(source, target, w, *, translation: bool, scale: bool):
         mu_a = mu_b = jnp.zeros(source.shape[:-2] + (3,), source.dtype)
         a, b = source, target
     n_matrix = _horn_matrix(jnp.einsum("...m,...mi,...mj->...ij", w, a, b))
-    lam, q = top_eigh(n_matrix)
+    lam, q, gap = top_eigh(n_matrix)
     q = jnp.where(q[..., :1] < 0, -q, q)
     if scale:
         spread = jnp.einsum("...m,...mi,...mi->...", w, a, a)
@@ -75,7 +79,7 @@ def solve(source, target, w, *, translation: bool, scale: bool):
     else:
         s = jnp.ones(q.shape[:-1], q.dtype)
     t = mu_b - s[..., None] * rotate(q, mu_a) if translation else mu_b
-    return q, t, s, _is_degenerate(a, w, wsum, n_matrix, lam)
+    return q, t, s, _is_degenerate(a, w, wsum, lam, gap)
 
 
 def residuals(q, t, s, source, target):
