@@ -280,3 +280,20 @@ def test_float32_iterative_fit_with_x64_enabled(x64):
     assert res.quaternion.dtype == jnp.float32 and np.all(np.asarray(res.converged))
     closed = jq.fit.pose(jnp.asarray(src, jnp.float32), jnp.asarray(tgt, jnp.float32))
     assert float(jnp.max(jq.angle_between(res.quaternion, closed.quaternion))) < 1e-5
+
+
+def test_tum_similarity_with_noise_and_outliers_is_recovered(x64):
+    _, pos, _ = load_tum()
+    rng = np.random.default_rng(12)
+    q_true = jq.from_axis_angle(jnp.array([0.3, 0.9, -0.2]), 1.2)
+    s_true, t_true = 0.7, np.array([2.0, -1.0, 0.5])
+    tgt = s_true * np.asarray(jq.rotate(q_true, pos)) + t_true + 0.002 * rng.normal(size=pos.shape)
+    outlier = rng.random(len(pos)) < 0.2
+    tgt[outlier] += rng.normal(size=(outlier.sum(), 3)) * 0.5
+    plain = jq.fit.pose(pos, tgt, scale=True)
+    robust = jq.fit.pose(pos, tgt, scale=True, loss="geman-mcclure", loss_scale=0.01, irls_steps=20)
+    oracle = jq.fit.pose(pos, tgt, (~outlier).astype(float), scale=True)
+    assert float(jq.angle_between(plain.quaternion, q_true)) > 10 * float(jq.angle_between(oracle.quaternion, q_true))
+    assert float(jq.angle_between(robust.quaternion, oracle.quaternion)) < 1e-3
+    assert abs(float(robust.scale) - s_true) < 2e-3
+    assert np.linalg.norm(np.asarray(robust.translation) - t_true) < 5e-3
