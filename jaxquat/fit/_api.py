@@ -5,7 +5,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import ArrayLike
 
 from .._shapes import as_floats, batch_shape, check_last
@@ -34,8 +33,8 @@ def _default_tol(dtype):
 def _iterate(source, target, w, q, t, s, opts):
     """vmap the single-problem solver over the flattened batch."""
     batch = source.shape[:-2]
-    flat = lambda x, k: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
-    args = [flat(x, None) for x in (source, target, w, q, t, s)]
+    flat = lambda x: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
+    args = [flat(x) for x in (source, target, w, q, t, s)]
     out = jax.vmap(lambda *a: _iterative.solve_one(*a, **opts))(*args)
     return tuple(x.reshape(batch + x.shape[1:]) for x in out)
 
@@ -159,4 +158,3 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
 
 rotation.__doc__ += _COMMON_DOC
 pose.__doc__ += _COMMON_DOC
-del np
