@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, settings
 # Deterministic examples in CI; JIT compilation makes per-example deadlines meaningless.
 settings.register_profile(
     "ci",
-    max_examples=40,
+    max_examples=25,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture],

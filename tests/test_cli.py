@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from jaxquat.__main__ import main
 from jaxquat._trajectory_io import TrajectoryFileError, associate, read_trajectory
 from tum import load_tum
 
@@ -64,24 +65,24 @@ def test_align_recovers_a_known_similarity_from_files(tmp_path, fmt):
         ("0 1 2 3 0 0 0 1\n", r"need at least 3 poses"),
     ],
 )
-def test_malformed_files_give_line_and_reason(tmp_path, content, message):
+def test_malformed_files_give_line_and_reason(tmp_path, capsys, content, message):
     (tmp_path / "bad.txt").write_text(content)
     with pytest.raises(TrajectoryFileError, match=message):
         read_trajectory(tmp_path / "bad.txt")
     good = tmp_path / "good.txt"
     good.write_text("0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n2 0 1 0 0 0 0 1\n")
-    out = _run("align", str(tmp_path / "bad.txt"), str(good))
-    assert out.returncode == 2 and re.search(message, out.stderr) and "Traceback" not in out.stderr
+    assert main(["align", str(tmp_path / "bad.txt"), str(good)]) == 2  # in-process: same code path
+    assert re.search(message, capsys.readouterr().err)
 
 
-def test_missing_file_and_no_matches(tmp_path):
-    out = _run("align", str(tmp_path / "nope.txt"), str(tmp_path / "nope.txt"))
-    assert out.returncode == 2 and "cannot read" in out.stderr
+def test_missing_file_and_no_matches(tmp_path, capsys):
+    assert main(["align", str(tmp_path / "nope.txt"), str(tmp_path / "nope.txt")]) == 2
+    assert "cannot read" in capsys.readouterr().err
     a, b = tmp_path / "a.txt", tmp_path / "b.txt"
     a.write_text("0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n2 0 1 0 0 0 0 1\n")
     b.write_text("100 0 0 0 0 0 0 1\n101 1 0 0 0 0 0 1\n102 0 1 0 0 0 0 1\n")
-    out = _run("align", str(a), str(b))
-    assert out.returncode == 2 and "matched within" in out.stderr
+    out = _run("align", str(a), str(b))  # the real command line: exit code 2, message, no traceback
+    assert out.returncode == 2 and "matched within" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_associate_is_one_to_one_and_respects_max_diff():
