@@ -9,10 +9,19 @@ import numpy as np
 from ._trajectory_io import associate, read_trajectory
 
 
-def _x64():
-    import jax
+def _in_float64(fn):
+    """Run `fn` with float64 enabled for its duration only (never flip the global config:
+    in-process callers, such as tests, must not see it change)."""
+    import functools
 
-    jax.config.update("jax_enable_x64", True)
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        import jax
+
+        with jax.enable_x64(True):
+            return fn(*args, **kwargs)
+
+    return wrapper
 
 
 def _describe(result, print_):
@@ -27,9 +36,9 @@ def _describe(result, print_):
     print_(f"  scale       {float(result.scale):.6f}")
 
 
+@_in_float64
 def align(est_path, gt_path, *, scale=False, fmt="tum", max_diff=0.01, offset=0.0, print_=print):
     """Associate two trajectories by timestamp, fit est -> gt, print the transform and the RMSE."""
-    _x64()
     import jaxquat as jq
 
     t_est, p_est, _ = read_trajectory(est_path, fmt)
@@ -49,9 +58,9 @@ def align(est_path, gt_path, *, scale=False, fmt="tum", max_diff=0.01, offset=0.
     return result
 
 
+@_in_float64
 def demo(print_=print, seed=0):
     """Fit back a known similarity transform applied to the built-in TUM trajectory."""
-    _x64()
     import jax.numpy as jnp
 
     import jaxquat as jq

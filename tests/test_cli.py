@@ -75,6 +75,14 @@ def test_malformed_files_give_line_and_reason(tmp_path, capsys, content, message
     assert re.search(message, capsys.readouterr().err)
 
 
+def test_in_process_cli_leaves_the_global_x64_setting_alone(tmp_path, capsys):
+    import jax
+
+    before = jax.config.jax_enable_x64
+    main(["align", str(tmp_path / "nope.txt"), str(tmp_path / "nope.txt")])
+    assert jax.config.jax_enable_x64 == before
+
+
 def test_missing_file_and_no_matches(tmp_path, capsys):
     assert main(["align", str(tmp_path / "nope.txt"), str(tmp_path / "nope.txt")]) == 2
     assert "cannot read" in capsys.readouterr().err
