@@ -64,14 +64,6 @@ def _horner(s, coefficients):
     return out
 
 
-def _series_or(s, coefficients, closed_form, *, use_series=None):
-    """`where(small, series(s), closed_form(s))` with the closed form kept away from s = 0."""
-    small = s < series_threshold(s.dtype) if use_series is None else use_series
-    s_closed = jnp.where(small, jnp.ones_like(s), s)
-    s_series = jnp.where(small, s, jnp.zeros_like(s))  # large s would overflow s**3 in float32
-    return jnp.where(small, _horner(s_series, coefficients), closed_form(s_closed))
-
-
 # Taylor coefficients in s = x**2.
 _SINC = (1.0, -1.0 / 6, 1.0 / 120, -1.0 / 5040)  # sin(x) / x
 _COS = (1.0, -1.0 / 2, 1.0 / 24, -1.0 / 720)  # cos(x)
@@ -97,16 +89,6 @@ def sinc_series(s):
 def atan_ratio_series(r2):
     """The Taylor polynomial of `atan(r)/r` in `r2 = r**2` (valid for r2 below the threshold)."""
     return _horner(r2, _ATAN)
-
-
-def sinc_sq(s):
-    """`sin(x) / x` as a smooth function of `s = x**2` (s >= 0)."""
-    return _series_or(s, _SINC, lambda s: jnp.sin(jnp.sqrt(s)) / jnp.sqrt(s))
-
-
-def cos_sq(s):
-    """`cos(x)` as a smooth function of `s = x**2` (s >= 0)."""
-    return _series_or(s, _COS, lambda s: jnp.cos(jnp.sqrt(s)))
 
 
 def atan_ratio(n2, w):
