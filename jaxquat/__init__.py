@@ -36,7 +36,16 @@ from ._layout import from_xyzw as from_xyzw, to_xyzw as to_xyzw
 from ._matrix import from_matrix as from_matrix, to_matrix as to_matrix
 from ._mean import mean as mean
 from ._random import random as random
-from . import fit as fit
+from ._representations import (
+    from_6d as from_6d,
+    from_9d as from_9d,
+    matrix_from_6d as matrix_from_6d,
+    matrix_from_9d as matrix_from_9d,
+    matrix_to_6d as matrix_to_6d,
+    to_6d as to_6d,
+    to_9d as to_9d,
+)
+from . import fit as fit, losses as losses, manifold as manifold
 from ._rotvec import from_rotvec as from_rotvec, to_rotvec as to_rotvec
 from ._slerp import slerp as slerp
 

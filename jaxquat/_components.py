@@ -37,6 +37,23 @@ def hamilton(a, b):
     )
 
 
+def relative(a, b):
+    """Components of `b a*` grouped so that `a == b` gives an exactly zero vector part.
+
+    `vec(b a*) = (a_w b_v − b_w a_v) − b_v × a_v`: each difference pairs the same two products,
+    so identical inputs cancel exactly (the plain Hamilton product leaves ~1e-17 of rounding,
+    which a cone such as the geodesic angle turns into an O(1) gradient at a perfect match).
+    """
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw + ax * bx + ay * by + az * bz,
+        (aw * bx - bw * ax) - (by * az - bz * ay),
+        (aw * by - bw * ay) - (bz * ax - bx * az),
+        (aw * bz - bw * az) - (bx * ay - by * ax),
+    )
+
+
 def cross(a, b):
     """Cross product on component tuples `(x, y, z)`."""
     ax, ay, az = a

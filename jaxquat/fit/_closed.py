@@ -24,20 +24,8 @@ import jax.numpy as jnp
 
 from .._algebra import rotate
 from .._eig import top_eigh
+from .._procrustes import horn_matrix
 from . import _robust
-
-
-def _horn_matrix(s):
-    sxx, sxy, sxz = s[..., 0, 0], s[..., 0, 1], s[..., 0, 2]
-    syx, syy, syz = s[..., 1, 0], s[..., 1, 1], s[..., 1, 2]
-    szx, szy, szz = s[..., 2, 0], s[..., 2, 1], s[..., 2, 2]
-    rows = [
-        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
-        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
-        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
-        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
-    ]
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
 
 
 def _centroid(x, w, wsum):
@@ -70,7 +58,7 @@ def solve(source, target, w, *, translation: bool, scale: bool):
     else:
         mu_a = mu_b = jnp.zeros(source.shape[:-2] + (3,), source.dtype)
         a, b = source, target
-    n_matrix = _horn_matrix(jnp.einsum("...m,...mi,...mj->...ij", w, a, b))
+    n_matrix = horn_matrix(jnp.einsum("...m,...mi,...mj->...ij", w, a, b))
     lam, q, gap = top_eigh(n_matrix)
     q = jnp.where(q[..., :1] < 0, -q, q)
     if scale:

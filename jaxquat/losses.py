@@ -1,0 +1,168 @@
+"""Rotation and pose losses for gradient-based fitting, `(..., 4)` in, `(...)` out.
+
+Every loss is sign-invariant (`q` and `−q` are the same orientation), batched by broadcasting,
+and keeps float32/float64. Which to choose, by the behaviour of the gradient:
+
+| loss | value for a rotation error θ | at θ = 0 | at θ = π |
+|---|---|---|---|
+| `geodesic` | θ | cone: gradient 0 (a subgradient) | kink: gradient 0 across it |
+| `geodesic_squared` | θ² | smooth, exact Hessian `2·I` in the rotation vector | kink |
+| `chordal` | `‖R − R̂‖_F = 2√2 sin(θ/2)` | cone: gradient 0 | smooth |
+| `chordal_squared` | `8 sin²(θ/2)` | smooth | smooth |
+| `quaternion_distance` | `1 − ⟨q̂, p̂⟩² = sin²(θ/2)` | smooth | smooth |
+| `point_transfer` | mean `‖(R x + t) − (R̂ x + t̂)‖²` | smooth | smooth |
+
+"Cone" and "kink" are properties of the function, not of the code: θ is not differentiable at
+θ = 0 (it behaves as `|δ|`), and at θ = π it is a maximum reached from both sides of the
+double cover. There jaxquat returns the minimal-norm subgradient, 0, never NaN, wherever the
+relative rotation is exactly the identity; inputs equal only up to rounding (a jitted product
+may contract into FMAs) are a point 1e-16 away, where the gradient of a cone has its full slope
+in some direction. For Hessians, Gauss–Newton, or a gradient that vanishes smoothly at a
+perfect match, use a squared loss. All losses are invariant to the scale of non-zero inputs
+(unnormalised network
+outputs are fine), except where noted.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+from . import _components as C
+from ._algebra import angle_between, angle_between_squared, rotate
+from ._safe import sqrt0
+from ._shapes import batch_shape, prepare, quats
+
+Scalar = Float[Array, "*batch"]
+
+_CHORDAL_SQ_PER_SIN_SQ = 8.0  # ‖R(a) − R(b)‖²_F = 6 − 2 tr(Rᵀ R̂) = 4 − 4 cos θ = 8 sin²(θ/2)
+
+
+def geodesic(q: ArrayLike, p: ArrayLike) -> Scalar:
+    """Geodesic angle θ between the orientations, in `[0, π]` (`jaxquat.angle_between`).
+
+    Example:
+        >>> import jaxquat as jq
+        >>> a, b = jq.from_axis_angle([1.0, 0.0, 0.0], 0.3), jq.identity()
+        >>> print(jq.losses.geodesic(a, b).round(6))
+        0.3
+    """
+    return angle_between(*quats("losses.geodesic", q=q, p=p))
+
+
+def geodesic_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
+    """θ², smooth at a perfect match (exact Hessian; `jaxquat.angle_between_squared`).
+
+    Example:
+        >>> import jaxquat as jq
+        >>> a, b = jq.from_axis_angle([1.0, 0.0, 0.0], 0.3), jq.identity()
+        >>> print(jq.losses.geodesic_squared(a, b).round(6))
+        0.09
+    """
+    return angle_between_squared(*quats("losses.geodesic_squared", q=q, p=p))
+
+
+def quaternion_distance(q: ArrayLike, p: ArrayLike) -> Scalar:
+    """`1 − ⟨q̂, p̂⟩²` with `q̂ = q/‖q‖`: equal to `sin²(θ/2)`, in `[0, 1]`, smooth everywhere.
+
+    Computed as `‖vec(p q*)‖² / (‖q‖²‖p‖²)` (Lagrange's identity), which keeps full relative
+    precision for small θ, where `1 − ⟨q, p⟩²` would cancel. A rational function of the inputs,
+    so its gradient and Hessian are exact at θ = 0 and θ = π alike.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> a = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi / 2)
+        >>> print(jq.losses.quaternion_distance(a, -jq.identity()).round(6))  # sin²(45°)
+        0.5
+    """
+    return _sin_sq_half(*quats("losses.quaternion_distance", q=q, p=p))
+
+
+def _sin_sq_half(q, p):
+    # ‖q‖²‖p‖² − ⟨q, p⟩² = ‖vec(p q*)‖² (Lagrange's identity): summing squares of the vector part
+    # keeps full relative precision as θ → 0, where `1 − ⟨q̂, p̂⟩²` cancels to ~eps/θ².
+    qc, pc = C.unstack(q), C.unstack(p)
+    _, x, y, z = C.relative(qc, pc)
+    return C.sumsq(x, y, z) / (C.sumsq(*qc) * C.sumsq(*pc))
+
+
+def chordal_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
+    """`‖R(q) − R(p)‖²_F = 8 sin²(θ/2)`, in `[0, 8]`, smooth everywhere.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> a = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi)
+        >>> m = jq.to_matrix(a) - jq.to_matrix(jq.identity())
+        >>> print(jq.losses.chordal_squared(a, jq.identity()).round(5), (m * m).sum().round(5))
+        8.0 8.0
+    """
+    return _CHORDAL_SQ_PER_SIN_SQ * _sin_sq_half(*quats("losses.chordal_squared", q=q, p=p))
+
+
+def chordal(q: ArrayLike, p: ArrayLike) -> Scalar:
+    """Chordal distance `‖R(q) − R(p)‖_F = 2√2 sin(θ/2)`, in `[0, 2√2]`; gradient 0 at θ = 0.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> a = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi)
+        >>> print(jq.losses.chordal(a, jq.identity()).round(5))  # 2√2
+        2.82843
+    """
+    return sqrt0(_CHORDAL_SQ_PER_SIN_SQ * _sin_sq_half(*quats("losses.chordal", q=q, p=p)))
+
+
+def point_transfer(
+    q: ArrayLike,
+    t: ArrayLike,
+    q_target: ArrayLike,
+    t_target: ArrayLike,
+    points: ArrayLike,
+    weights: ArrayLike | None = None,
+) -> Scalar:
+    """Weighted mean squared distance between the points moved by two poses, shape `(...)`.
+
+    `Σᵢ wᵢ ‖(R(q) xᵢ + t) − (R(q_target) xᵢ + t_target)‖² / Σᵢ wᵢ` over the points
+    `xᵢ` (axis −2), with `wᵢ = 1` by default. It weighs the rotation error by the extent of the
+    object (a rotation about an axis the points lie on costs nothing, as it should for a
+    symmetric object) and is smooth everywhere (quadratic in the matrices).
+
+    Args:
+        q, q_target: `(..., 4)` rotations (scale-invariant).
+        t, t_target: `(..., 3)` translations.
+        points: `(..., M, 3)` points in the object frame.
+        weights: `(..., M)` non-negative, or None.
+
+    Example:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> x = jnp.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        >>> q = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi)
+        >>> print(jq.losses.point_transfer(q, jnp.zeros(3), jq.identity(), jnp.zeros(3), x))
+        4.0
+    """
+    q, t, q_target, t_target = prepare(
+        "losses.point_transfer", q=(q, 4), t=(t, 3), q_target=(q_target, 4), t_target=(t_target, 3)
+    )
+    points = jnp.asarray(points, q.dtype)
+    if points.ndim < 2 or points.shape[-1] != 3:
+        raise ValueError(
+            f"jaxquat.losses.point_transfer: `points` must have shape (..., M, 3), got shape {points.shape}."
+        )
+    if weights is None:
+        weights = jnp.ones(points.shape[:-1], q.dtype)
+    weights = jnp.asarray(weights, q.dtype)
+    if weights.shape[-1:] != points.shape[-2:-1]:
+        raise ValueError(
+            f"jaxquat.losses.point_transfer: `weights` must have shape (..., {points.shape[-2]}), "
+            f"got shape {weights.shape}."
+        )
+    batch = batch_shape(
+        "losses.point_transfer", poses=q.shape[:-1], points=points.shape[:-2], weights=weights.shape[:-1]
+    )
+    m = points.shape[-2]
+    points = jnp.broadcast_to(points, batch + (m, 3))
+    weights = jnp.broadcast_to(weights, batch + (m,))
+    q, t, q_target, t_target = (jnp.broadcast_to(x[..., None, :], batch + (1, x.shape[-1])) for x in (q, t, q_target, t_target))
+    moved = rotate(q, points) + t
+    moved_target = rotate(q_target, points) + t_target
+    err = jnp.sum((moved - moved_target) ** 2, axis=-1)
+    return jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)
