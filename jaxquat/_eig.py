@@ -36,7 +36,7 @@ def _top_eigh_jvp(primals, tangents):
     dlam = jnp.einsum("...i,...i->...", v, dav)
     n = a.shape[-1]
     simple = jax.lax.stop_gradient(gap) > n * jnp.finfo(a.dtype).eps * jnp.maximum(jnp.abs(lam), 1.0)
-    eye = jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)
+    eye = jnp.ones_like(a) * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)  # keeps a's sharding
     b = lam[..., None, None] * eye - a + v[..., :, None] * v[..., None, :]
     b = jnp.where(simple[..., None, None], b, eye)
     dv = jnp.linalg.solve(b, (dav - v * dlam[..., None])[..., None])[..., 0]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.lax.linalg import tridiagonal_solve
@@ -10,6 +12,7 @@ from jaxtyping import Array, ArrayLike, Float
 from . import _components as C
 from ._algebra import Quat, conjugate, multiply
 from ._explog import exp, log
+from ._sharding import batch_parallel, explicit_spec, spec
 from ._shapes import as_floats, check_last
 from ._slerp import slerp
 
@@ -71,10 +74,10 @@ def _spline_second_derivatives(times, q):
     d = 2.0 * (h[:-1] + h[1:])
     dl = jnp.concatenate([jnp.zeros_like(h[:1]), h[1:-1]])
     du = jnp.concatenate([h[1:-1], jnp.zeros_like(h[:1])])
-    batch = rhs.shape[:-2]
-    b = jnp.moveaxis(rhs, -2, 0).reshape(rhs.shape[-2], -1)
-    m = tridiagonal_solve(dl, d, du, b).reshape((rhs.shape[-2],) + batch + (4,))
-    m = jnp.moveaxis(m, 0, -2)
+    # The batch stays a batch axis of the solve (not folded into right-hand-side columns), so a
+    # sharded batch of trajectories is solved where it lies.
+    diagonals = (jnp.broadcast_to(x, rhs.shape[:-1]) for x in (dl, d, du))
+    m = tridiagonal_solve(*diagonals, rhs)
     zero = jnp.zeros_like(m[..., :1, :])
     return jnp.concatenate([zero, m, zero], axis=-2)
 
@@ -134,6 +137,20 @@ def interpolate(
         [0.5 2. ]
     """
     times, quats, query = _inputs(times, quats, query, method, outside)
+    core = functools.partial(_interpolate, method=method, outside=outside)
+    lead_keys, lead_query = explicit_spec(quats, quats.ndim - 2), explicit_spec(query, query.ndim)
+    if lead_keys and lead_query:
+        raise ValueError(
+            "jaxquat.interpolate: the output is every trajectory at every query time, so shard either "
+            f"the trajectories (`quats` batch axes) or the queries, not both (got {lead_keys} and {lead_query})."
+        )
+    if lead_keys or lead_query:  # the keyframe lookup is a gather, which Explicit axes reject
+        out = (lead_keys or (None,) * (quats.ndim - 2)) + (lead_query or (None,) * query.ndim) + (None,)
+        core = batch_parallel(core, out_spec=spec(*out))
+    return core(times, quats, query)
+
+
+def _interpolate(times, quats, query, *, method, outside):
     quats = _same_hemisphere(quats)
     i, u, h = _segments(times, query, outside)
     if method == "spline":

@@ -35,7 +35,7 @@ def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
     """
     if weights is None:
         (q,) = as_floats(q)
-        weights = jnp.ones(q.shape[:-1], q.dtype)
+        weights = jnp.ones_like(q[..., 0]) if q.ndim else q
     q, weights = as_floats(q, weights)
     check_last("mean", "q", q, 4)
     if q.ndim < 2:

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
 from .._shapes import as_floats, batch_shape, check_last
+from .._sharding import batch_parallel, explicit_mesh_in_context, explicit_spec, spec
 from . import _closed, _iterative, _robust
 from ._result import FitResult
 
@@ -15,7 +16,8 @@ from ._result import FitResult
 def _inputs(fn, source, target, weights):
     if weights is None:
         source, target = as_floats(source, target)
-        weights = jnp.ones(source.shape[:-1], source.dtype)
+        # `*_like` constructors inherit the batch sharding of the inputs (see README, "Sharding").
+        weights = jnp.ones_like(source[..., 0]) if source.ndim else source
     source, target, weights = as_floats(source, target, weights)
     check_last(fn, "source", source, 3)
     check_last(fn, "target", target, 3)
@@ -31,12 +33,18 @@ def _default_tol(dtype):
 
 
 def _iterate(source, target, w, q, t, s, opts):
-    """vmap the single-problem solver over the flattened batch."""
+    """vmap the single-problem solver over the flattened batch (per device, if sharded)."""
     batch = source.shape[:-2]
-    flat = lambda x: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
-    args = [flat(x) for x in (source, target, w, q, t, s)]
-    out = jax.vmap(lambda *a: _iterative.solve_one(*a, **opts))(*args)
-    return tuple(x.reshape(batch + x.shape[1:]) for x in out)
+
+    def local(*args):
+        lead = args[0].shape[:-2]
+        flat = lambda x: x.reshape((-1,) + x.shape[len(lead):])  # noqa: E731
+        out = jax.vmap(lambda *a: _iterative.solve_one(*a, **opts))(*(flat(x) for x in args))
+        return tuple(x.reshape(lead + x.shape[1:]) for x in out)
+
+    if explicit_mesh_in_context():  # optimistix/lineax do not trace under Explicit axes
+        local = batch_parallel(local, out_spec=spec(*(explicit_spec(source, len(batch)) or ())))
+    return local(source, target, w, q, t, s)
 
 
 def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_scale, irls_steps, init,
@@ -49,12 +57,12 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
     atol = _default_tol(dtype) if atol is None else atol
     if loss is None:
         q, t, s, degenerate = _closed.solve(source, target, w, translation=translation, scale=scale)
-        steps = jnp.zeros(q.shape[:-1], jnp.int32)
+        steps = jnp.zeros_like(q[..., 0], jnp.int32)
     else:
         q, t, s, degenerate = _closed.irls(source, target, w, translation=translation, scale=scale,
                                            loss=loss, loss_scale=loss_scale, rounds=irls_steps)
-        steps = jnp.full(q.shape[:-1], irls_steps, jnp.int32)
-    converged = jnp.ones(q.shape[:-1], bool)
+        steps = jnp.full_like(q[..., 0], irls_steps, jnp.int32)
+    converged = jnp.ones_like(q[..., 0], bool)
     if init is not None:
         q = jnp.broadcast_to(jnp.asarray(init, dtype), q.shape)
     if solver != "closed":

@@ -56,7 +56,7 @@ def solve(source, target, w, *, translation: bool, scale: bool):
         mu_a, mu_b = _centroid(source, w, wsafe), _centroid(target, w, wsafe)
         a, b = source - mu_a[..., None, :], target - mu_b[..., None, :]
     else:
-        mu_a = mu_b = jnp.zeros(source.shape[:-2] + (3,), source.dtype)
+        mu_a = mu_b = jnp.zeros_like(source[..., 0, :])
         a, b = source, target
     n_matrix = horn_matrix(jnp.einsum("...m,...mi,...mj->...ij", w, a, b))
     lam, q, gap = top_eigh(n_matrix)
@@ -65,7 +65,7 @@ def solve(source, target, w, *, translation: bool, scale: bool):
         spread = jnp.einsum("...m,...mi,...mi->...", w, a, a)
         s = lam / jnp.where(spread > 0, spread, 1.0)
     else:
-        s = jnp.ones(q.shape[:-1], q.dtype)
+        s = jnp.ones_like(q[..., 0])
     t = mu_b - s[..., None] * rotate(q, mu_a) if translation else mu_b
     return q, t, s, _is_degenerate(a, w, wsum, lam, gap)
 

@@ -1,0 +1,23 @@
+"""Sharded inputs: results equal the unsharded call, outputs stay sharded, nothing is gathered.
+
+The check runs in a subprocess because the number of host devices
+(`XLA_FLAGS=--xla_force_host_platform_device_count=4`) is fixed when JAX starts.
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).with_name("sharding_check.py")
+
+
+@pytest.mark.parametrize("axis_type", ["Explicit", "Auto"])
+def test_batched_functions_on_four_host_devices(axis_type):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+    run = subprocess.run([sys.executable, str(SCRIPT), axis_type], capture_output=True, text=True, env=env, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    lines = [line for line in run.stdout.splitlines() if line.startswith(axis_type)]
+    assert len(lines) == 12, run.stdout  # every case reported "equal, sharded, no all-gather"
