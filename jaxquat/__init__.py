@@ -4,7 +4,7 @@ Quaternions are plain `(..., 4)` arrays, scalar-first `[w, x, y, z]`, Hamilton p
 active rotations (`rotate(q, v) = q v q⁻¹`); `q` and `-q` are the same orientation.
 """
 
-from importlib.metadata import PackageNotFoundError, version
+from importlib.metadata import PackageNotFoundError as _PackageNotFoundError, version as _version
 
 from ._algebra import (
     angle as angle,
@@ -50,6 +50,6 @@ from ._rotvec import from_rotvec as from_rotvec, to_rotvec as to_rotvec
 from ._slerp import slerp as slerp
 
 try:
-    __version__ = version("jaxquat")
-except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = _version("jaxquat")
+except _PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"

@@ -26,7 +26,7 @@ def identity(shape: tuple[int, ...] = (), dtype=None) -> Quat:
         shape: leading (batch) shape.
         dtype: floating dtype; the default float dtype when None.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> jq.identity((2,)).shape
         (2, 4)
@@ -41,7 +41,7 @@ def norm(q: ArrayLike) -> Scalar:
 
     The gradient at the zero quaternion is 0 (the minimal-norm subgradient), not NaN.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.norm([1.0, 2.0, 2.0, 4.0]))
         5.0
@@ -53,7 +53,7 @@ def norm(q: ArrayLike) -> Scalar:
 def normalize(q: ArrayLike) -> Quat:
     """Unit quaternion `q / ‖q‖`, shape `(..., 4)`. The zero quaternion gives NaN (policy).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.normalize([0.0, 0.0, 0.0, 2.0]))
         [0. 0. 0. 1.]
@@ -65,7 +65,7 @@ def normalize(q: ArrayLike) -> Quat:
 def conjugate(q: ArrayLike) -> Quat:
     """Conjugate `q* = [w, -x, -y, -z]`, shape `(..., 4)`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.conjugate([1.0, 2.0, 3.0, 4.0]))
         [ 1. -2. -3. -4.]
@@ -82,7 +82,7 @@ def inverse(q: ArrayLike) -> Quat:
     (The design notes misprint this as `q*/‖q‖`, which is the inverse only for unit q.)
     The zero quaternion gives NaN (policy).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.inverse([0.0, 0.0, 0.0, 2.0]))
         [ 0.  0.  0. -0.5]
@@ -97,7 +97,7 @@ def multiply(a: ArrayLike, b: ArrayLike) -> Quat:
     `[aw bw - a·b, aw b + bw a + a × b]` for `a = [aw, a]`, `b = [bw, b]`.  Rotating by `b`
     after `a` is `multiply(b, a)`.  `‖a b‖ = ‖a‖ ‖b‖`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> i, j = [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]
         >>> print(jq.multiply(i, j))  # i j = k
@@ -110,7 +110,7 @@ def multiply(a: ArrayLike, b: ArrayLike) -> Quat:
 def dot(a: ArrayLike, b: ArrayLike) -> Scalar:
     """4D dot product `aw bw + ax bx + ay by + az bz`, shape `broadcast(a, b)[:-1]`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.dot([1.0, 2.0, 0.0, 0.0], [3.0, 4.0, 5.0, 6.0]))
         11.0
@@ -130,7 +130,7 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
         q: `(..., 4)` quaternions.
         v: `(..., 3)` points; leading axes broadcast against `q`'s.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> q = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi / 2)
         >>> print(jq.rotate(q, [1.0, 0.0, 0.0]))  # x -> y about z
@@ -161,7 +161,7 @@ def _rotate_by_one(q, v):
 def difference(a: ArrayLike, b: ArrayLike) -> Quat:
     """Angular displacement `d = b a⁻¹`, the rotation with `d a = b`, shape `broadcast(a, b)`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> a = jq.from_axis_angle([0.0, 0.0, 1.0], 0.25)
         >>> b = jq.from_axis_angle([0.0, 0.0, 1.0], 1.0)
@@ -178,7 +178,7 @@ def canonicalize(q: ArrayLike) -> Quat:
     Both represent the same rotation; ties at `w = 0` are broken by x, then y, then z, so the
     representative is unique.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.canonicalize([-0.5, 0.5, -0.5, 0.5]))
         [ 0.5 -0.5  0.5 -0.5]
@@ -208,7 +208,7 @@ def angle_squared(q: ArrayLike) -> Scalar:
     derivative of the cone `θ` at its tip cannot be represented linearly; this function computes
     `4 ‖v‖² (atan2(‖v‖, |w|)/‖v‖)²` directly, so its Hessian there is exact.
 
-    Example:
+    Examples:
         >>> import jax, jaxquat as jq
         >>> print(jax.hessian(jq.angle_squared)(jq.identity()).diagonal())  # 8 = 2 · 2²
         [0. 8. 8. 8.]
@@ -224,7 +224,7 @@ def angle(q: ArrayLike) -> Scalar:
     `q` and `-q` give the same angle; invariant to the scale of `q`. At the identity the angle
     has a cone (like `|x|`); its gradient there is 0, the minimal-norm subgradient.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.angle(jq.from_axis_angle([1.0, 0.0, 0.0], 3.0)))
         3.0
@@ -240,7 +240,7 @@ def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
     Sign-invariant (`a` and `-a` are the same orientation) and scale-invariant. Its gradient is
     finite at `a == b` (0 there), so it is safe as a loss at a perfect prediction.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> a = jq.from_axis_angle([0.0, 1.0, 0.0], 0.5)
         >>> b = jq.from_axis_angle([0.0, 1.0, 0.0], -0.5)
@@ -257,7 +257,7 @@ def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
 
     The loss to use for second-order methods or Hessians at a perfect match.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> a = jq.from_axis_angle([0.0, 1.0, 0.0], 0.5)
         >>> print(jq.angle_between_squared(a, jq.identity()))
@@ -275,7 +275,7 @@ def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Quat:
         axis: `(..., 3)` rotation axis, normalised inside (a zero axis gives NaN, by policy).
         angle: `(...)` angle θ in radians, right-hand rule about the axis.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> print(jq.from_axis_angle([0.0, 0.0, 2.0], jnp.pi))
         [0. 0. 0. 1.]
@@ -296,7 +296,7 @@ def to_axis_angle(q: ArrayLike) -> tuple[Vec3, Scalar]:
     at θ = 0 like `|x|`, so neither output is differentiable there: use `to_rotvec`, which is
     smooth at the identity, when a derivative through θ = 0 is needed.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> axis, angle = jq.to_axis_angle(jq.from_axis_angle([0.0, 3.0, 4.0], 0.5))
         >>> print(axis.round(4), angle)

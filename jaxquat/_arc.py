@@ -31,7 +31,7 @@ def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
         u: `(..., 3)` from-directions.
         v: `(..., 3)` to-directions; leading axes broadcast.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> q = jq.shortest_arc([1.0, 0.0, 0.0], [0.0, 2.0, 0.0])
         >>> print(jq.rotate(q, [1.0, 0.0, 0.0]))

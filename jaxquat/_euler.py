@@ -40,7 +40,7 @@ def from_euler(angles: ArrayLike, seq: str) -> Quat:
     `R = Rz(γ) Ry(β) Rx(α)` and `"XYZ"` is `R = Rx(α) Ry(β) Rz(γ)`; all 12 sequences
     (6 Tait–Bryan such as `"zyx"`, 6 proper Euler such as `"zxz"`).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> q = jq.from_euler(jnp.array([jnp.pi / 2, 0.0, 0.0]), "zyx")
         >>> print(q)
@@ -73,7 +73,7 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     round-trips to rounding error: `from_euler(to_euler(q, s), s) == ±q`. Gradients are finite
     everywhere and correct away from gimbal lock (where the angles are not differentiable).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> q = jq.from_euler(jnp.array([0.1, 0.2, 0.3]), "ZYX")
         >>> print(jq.to_euler(q, "ZYX"))

@@ -23,7 +23,7 @@ def exp(p: ArrayLike) -> Quat:
     Smooth everywhere; at `v = 0` (exactly, or 1e-12) the gradient and Hessian are exact
     (Taylor series in `‖v‖²` below the switch threshold of `jaxquat._safe`).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax, jax.numpy as jnp
         >>> print(jq.exp(jnp.array([0.0, jnp.pi / 2, 0.0, 0.0])))  # 180° about x
         [0. 1. 0. 0.]
@@ -48,7 +48,7 @@ def log(q: ArrayLike) -> Quat:
     (`q = [-r, 0, 0, 0]`) the axis is undefined; the branch `[ln r, π, 0, 0]` is returned.
     The zero quaternion gives NaN (policy). Smooth, with exact derivatives, at `v = 0`, `w > 0`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.log(jq.from_axis_angle([0.0, 1.0, 0.0], 1.0)))  # [0, θ/2 n̂]
         [0.  0.  0.5 0. ]
@@ -75,7 +75,7 @@ def power(q: ArrayLike, t: ArrayLike) -> Quat:
         q: `(..., 4)` unit quaternions.
         t: `(...)` exponents; broadcast against `q`'s leading axes.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> q = jq.from_axis_angle([0.0, 0.0, 1.0], 1.2)
         >>> print(jq.angle(jq.power(q, 0.5)))

@@ -101,17 +101,18 @@ def interpolate(
 ) -> Quat:
     """Orientation at each `query` time from keyframes `quats` at increasing `times`.
 
-    Methods:
-        * `"slerp"`: piecewise slerp between neighbouring keyframes (continuous, C⁰; equal to
-          SciPy's `Slerp`).
-        * `"squad"`: Shoemake's spherical quadrangle interpolation, C¹ for evenly spaced keys:
-          `slerp(slerp(qᵢ, qᵢ₊₁, u), slerp(sᵢ, sᵢ₊₁, u), 2u(1 − u))` with
-          `sᵢ = qᵢ exp(−(log(qᵢ*qᵢ₊₁) + log(qᵢ*qᵢ₋₁))/4)`.
-        * `"spline"`: C² interpolating spline: a natural cubic spline (zero second derivative at
-          the ends) through the sign-aligned keyframe quaternions in R⁴, projected to the unit
-          sphere, `q(t) = c(t)/‖c(t)‖`. Projection is smooth, so orientation, angular velocity
-          and angular acceleration are continuous. (SciPy's `RotationSpline` splines rotation
-          vectors instead; on dense data both agree closely, see the README.)
+    The methods:
+
+    * `"slerp"`: piecewise slerp between neighbouring keyframes (continuous, C⁰; equal to
+      SciPy's `Slerp`).
+    * `"squad"`: Shoemake's spherical quadrangle interpolation, C¹ for evenly spaced keys:
+      `slerp(slerp(qᵢ, qᵢ₊₁, u), slerp(sᵢ, sᵢ₊₁, u), 2u(1 − u))` with
+      `sᵢ = qᵢ exp(−(log(qᵢ*qᵢ₊₁) + log(qᵢ*qᵢ₋₁))/4)`.
+    * `"spline"`: C² interpolating spline: a natural cubic spline (zero second derivative at
+      the ends) through the sign-aligned keyframe quaternions in R⁴, projected to the unit
+      sphere, `q(t) = c(t)/‖c(t)‖`. Projection is smooth, so orientation, angular velocity
+      and angular acceleration are continuous. (SciPy's `RotationSpline` splines rotation
+      vectors instead; on dense data both agree closely, see the README.)
 
     Keyframes are first made sign-consistent (each on the hemisphere of its predecessor), so
     `q` and `−q` keys give the same curve. `u = (query − tᵢ)/(tᵢ₊₁ − tᵢ)` within segment i.
@@ -128,7 +129,7 @@ def interpolate(
         `(..., *Q, 4)` orientations. Differentiable in `quats`, `times` and `query`
         (jit/vmap/grad; the segment lookup is piecewise constant, as it must be).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> z = jnp.array([0.0, 0.0, 1.0])
         >>> keys = jq.from_axis_angle(z, jnp.array([0.0, 1.0, 3.0]))
@@ -174,7 +175,7 @@ def angular_velocity(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *, me
     `ω = 2 vec(q̇ q*)`, so that `q̇ = ½ [0, ω] q`; computed exactly by forward-mode autodiff of
     the interpolant in the query time. Shape `(..., *Q, 3)`. Body-frame: `rotate(conjugate(q), ω)`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> keys = jq.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), jnp.array([0.0, 0.5]))
         >>> print(jq.angular_velocity(jnp.array([0.0, 1.0]), keys, jnp.array([0.3])))
@@ -195,7 +196,7 @@ def angular_acceleration(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *
 
     Continuous for `method="spline"` (C²); piecewise for the others.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> keys = jq.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), jnp.array([0.0, 0.5, 1.0]))
         >>> alpha = jq.angular_acceleration(jnp.arange(3.0), keys, jnp.array([0.7]))

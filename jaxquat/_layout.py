@@ -12,7 +12,7 @@ from ._shapes import quats
 def from_xyzw(q: ArrayLike) -> Quat:
     """Scalar-last `[x, y, z, w]` -> jaxquat's scalar-first `[w, x, y, z]`, shape `(..., 4)`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.from_xyzw([0.0, 0.0, 0.0, 1.0]))
         [1. 0. 0. 0.]
@@ -24,7 +24,7 @@ def from_xyzw(q: ArrayLike) -> Quat:
 def to_xyzw(q: ArrayLike) -> Quat:
     """Scalar-first `[w, x, y, z]` -> scalar-last `[x, y, z, w]` (e.g. for SciPy's `from_quat`).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.to_xyzw(jq.identity()))
         [0. 0. 0. 1.]

@@ -18,7 +18,7 @@ def to_matrix(q: ArrayLike) -> Matrix:
     `R = I + 2w [u]× + 2 [u]×²` for unit `q = [w, u]`; computed with `2/‖q‖²` in place of 2,
     so a non-unit (non-zero) `q` gives the matrix of `normalize(q)`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> print(jq.to_matrix(jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi / 2)).round(6) + 0.0)
         [[ 0. -1.  0.]
@@ -56,7 +56,7 @@ def from_matrix(m: ArrayLike) -> Quat:
     the nearest rotation when `m` is close to orthonormal; it is not a projection. For a matrix
     far from SO(3) (e.g. a noisy estimate), project first (`jaxquat.fit.rotation` or SVD).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> m = jnp.diag(jnp.array([1.0, -1.0, -1.0]))  # 180° about x
         >>> print(jq.from_matrix(m))

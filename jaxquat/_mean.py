@@ -26,7 +26,7 @@ def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
         q: `(..., M, 4)` orientations (need not be unit: `qᵢ/‖qᵢ‖` is used).
         weights: `(..., M)` non-negative weights; all ones when None.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> z = jnp.array([0.0, 0.0, 1.0])
         >>> qs = jnp.stack([jq.from_axis_angle(z, 0.2), -jq.from_axis_angle(z, 0.4)])

@@ -22,7 +22,7 @@ def random(key: jax.Array, shape: tuple[int, ...] = (), dtype=None) -> Quat:
         shape: leading (batch) shape.
         dtype: floating dtype (default float dtype when None).
 
-    Example:
+    Examples:
         >>> import jax, jaxquat as jq
         >>> q = jq.random(jax.random.key(0), (1000,))
         >>> print(q.shape, bool(abs(float(jq.norm(q).mean()) - 1.0) < 1e-6))

@@ -47,7 +47,7 @@ def matrix_from_6d(x: ArrayLike) -> Matrix:
     `b₁, b₂, b₃`. Smooth wherever `a₁ ≠ 0` and `a₂ ∦ a₁`; a zero or parallel pair has no
     rotation and gives NaN (policy, as `normalize` of zero).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.matrix_from_6d([2.0, 0.0, 0.0, 1.0, 3.0, 0.0]))
         [[1. 0. 0.]
@@ -65,7 +65,7 @@ def matrix_from_6d(x: ArrayLike) -> Matrix:
 def matrix_to_6d(m: ArrayLike) -> Vec6:
     """The 6D vector `[R[:, 0], R[:, 1]]` of a rotation matrix, shape `(..., 6)`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> print(jq.matrix_to_6d(jnp.eye(3)))
         [1. 0. 0. 0. 1. 0.]
@@ -77,7 +77,7 @@ def matrix_to_6d(m: ArrayLike) -> Vec6:
 def from_6d(x: ArrayLike) -> Quat:
     """Unit quaternion (`w ≥ 0`) of the 6D representation: `from_matrix(matrix_from_6d(x))`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.from_6d([0.0, 1.0, 0.0, -1.0, 0.0, 0.0]).round(6))  # 90° about z
         [0.707107 0.       0.       0.707107]
@@ -89,7 +89,7 @@ def from_6d(x: ArrayLike) -> Quat:
 def to_6d(q: ArrayLike) -> Vec6:
     """6D representation `[R[:, 0], R[:, 1]]` of a quaternion, shape `(..., 6)`; `from_6d` inverts it.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.to_6d(jq.identity()))
         [1. 0. 0. 0. 1. 0.]
@@ -114,7 +114,7 @@ def from_9d(x: ArrayLike) -> Quat:
     Args:
         x: `(..., 9)`, a 3×3 matrix flattened row-major (a network output, typically).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> print(jq.from_9d(2.0 * jnp.eye(3).reshape(9)))
         [1. 0. 0. 0.]
@@ -126,7 +126,7 @@ def from_9d(x: ArrayLike) -> Quat:
 def matrix_from_9d(x: ArrayLike) -> Matrix:
     """The rotation matrix nearest to `x.reshape(..., 3, 3)`, shape `(..., 3, 3)` (see `from_9d`).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> m = jnp.array([[1.0, 0.1, 0.0], [-0.1, 1.0, 0.0], [0.0, 0.0, 1.2]])
         >>> r = jq.matrix_from_9d(m.reshape(9))
@@ -140,7 +140,7 @@ def matrix_from_9d(x: ArrayLike) -> Matrix:
 def to_9d(q: ArrayLike) -> Vec9:
     """The 9D representation of a quaternion: its rotation matrix flattened row-major, `(..., 9)`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.to_9d(jq.identity()))
         [1. 0. 0. 0. 1. 0. 0. 0. 1.]

@@ -17,7 +17,7 @@ def from_rotvec(r: ArrayLike) -> Quat:
     Equal to `exp([0, r/2])`; smooth everywhere with exact first and second derivatives at
     `r = 0` (series in `‖r‖²`).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> print(jq.from_rotvec(jnp.array([0.0, 0.0, jnp.pi])))
         [0. 0. 0. 1.]
@@ -35,7 +35,7 @@ def to_rotvec(q: ArrayLike) -> Vec3:
     the identity (derivative `2 I` with respect to `v`); at θ = π the vector's sign is that of
     the input's `v` (both `±π n̂` are the same rotation). The zero quaternion gives NaN.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> print(jq.to_rotvec(jq.from_axis_angle([0.0, 1.0, 0.0], 2.0)))
         [0. 2. 0.]

@@ -78,7 +78,7 @@ def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometri
     Returns:
         `(..., 4)` interpolated quaternions, shape `broadcast(q0, q1, t) + (4,)`.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax, jax.numpy as jnp
         >>> q0 = jq.identity()
         >>> q1 = jq.from_axis_angle([0.0, 0.0, 1.0], 1.0)

@@ -41,7 +41,7 @@ _CHORDAL_SQ_PER_SIN_SQ = 8.0  # ‖R(a) − R(b)‖²_F = 6 − 2 tr(Rᵀ R̂) =
 def geodesic(q: ArrayLike, p: ArrayLike) -> Scalar:
     """Geodesic angle θ between the orientations, in `[0, π]` (`jaxquat.angle_between`).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> a, b = jq.from_axis_angle([1.0, 0.0, 0.0], 0.3), jq.identity()
         >>> print(jq.losses.geodesic(a, b).round(6))
@@ -53,7 +53,7 @@ def geodesic(q: ArrayLike, p: ArrayLike) -> Scalar:
 def geodesic_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
     """θ², smooth at a perfect match (exact Hessian; `jaxquat.angle_between_squared`).
 
-    Example:
+    Examples:
         >>> import jaxquat as jq
         >>> a, b = jq.from_axis_angle([1.0, 0.0, 0.0], 0.3), jq.identity()
         >>> print(jq.losses.geodesic_squared(a, b).round(6))
@@ -69,7 +69,7 @@ def quaternion_distance(q: ArrayLike, p: ArrayLike) -> Scalar:
     precision for small θ, where `1 − ⟨q, p⟩²` would cancel. A rational function of the inputs,
     so its gradient and Hessian are exact at θ = 0 and θ = π alike.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> a = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi / 2)
         >>> print(jq.losses.quaternion_distance(a, -jq.identity()).round(6))  # sin²(45°)
@@ -89,7 +89,7 @@ def _sin_sq_half(q, p):
 def chordal_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
     """`‖R(q) − R(p)‖²_F = 8 sin²(θ/2)`, in `[0, 8]`, smooth everywhere.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> a = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi)
         >>> m = jq.to_matrix(a) - jq.to_matrix(jq.identity())
@@ -102,7 +102,7 @@ def chordal_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
 def chordal(q: ArrayLike, p: ArrayLike) -> Scalar:
     """Chordal distance `‖R(q) − R(p)‖_F = 2√2 sin(θ/2)`, in `[0, 2√2]`; gradient 0 at θ = 0.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> a = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi)
         >>> print(jq.losses.chordal(a, jq.identity()).round(5))  # 2√2
@@ -127,12 +127,14 @@ def point_transfer(
     symmetric object) and is smooth everywhere (quadratic in the matrices).
 
     Args:
-        q, q_target: `(..., 4)` rotations (scale-invariant).
-        t, t_target: `(..., 3)` translations.
+        q: `(..., 4)` the rotation of the pose (scale-invariant).
+        t: `(..., 3)` its translation.
+        q_target: `(..., 4)` the target rotation.
+        t_target: `(..., 3)` the target translation.
         points: `(..., M, 3)` points in the object frame.
         weights: `(..., M)` non-negative, or None.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> x = jnp.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         >>> q = jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi)

@@ -90,7 +90,7 @@ def project(grads: PyTree, params: PyTree, mask: Mask = None) -> PyTree:
     Quaternion leaves `(..., 4)` become `(..., 3)` (the gradient with respect to a world-frame
     rotation vector `δ` in `exp(δ) q`); other leaves pass through unchanged.
 
-    Example:
+    Examples:
         >>> import jax, jax.numpy as jnp, jaxquat as jq
         >>> q = jq.from_axis_angle([0.0, 0.0, 1.0], 0.5)
         >>> loss = lambda q: jq.angle_between_squared(q, jq.identity())  # θ²
@@ -114,7 +114,7 @@ def retract(params: PyTree, tangent: PyTree, mask: Mask = None) -> PyTree:
     `exp(δ) = from_rotvec(δ)` rotates by `‖δ‖` about `δ̂` in the world frame; the result is unit
     (the normalisation only removes rounding). Other leaves take the Euclidean step `x + δ`.
 
-    Example:
+    Examples:
         >>> import jax.numpy as jnp, jaxquat as jq
         >>> q = jq.manifold.retract(jq.identity(), jnp.array([0.0, 0.0, jnp.pi]))
         >>> print(q.round(6) + 0.0)
@@ -139,7 +139,7 @@ def retract(params: PyTree, tangent: PyTree, mask: Mask = None) -> PyTree:
 def tangent_grad(fun: Callable, mask: Mask = None, *, has_aux: bool = False) -> Callable:
     """`jax.grad` on the manifold: `tangent_grad(f)(params, *args)` = `project(grad f, params)`.
 
-    Example:
+    Examples:
         >>> import jax.numpy as jnp, jaxquat as jq
         >>> loss = lambda q: jq.angle_between_squared(q, jq.identity())
         >>> print(jq.manifold.tangent_grad(loss)(jq.from_axis_angle([1.0, 0.0, 0.0], 0.25)).round(6))

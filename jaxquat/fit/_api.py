@@ -128,7 +128,7 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
     (SciPy's `Rotation.align_vectors(target, source, weights)` solves the same problem.)
     `degenerate` is set when all weighted source vectors are parallel or zero.
 
-    Example:
+    Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> q = jq.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), 0.5)
         >>> src = jnp.eye(3)
@@ -150,7 +150,7 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
     With `scale=True` this is Umeyama's similarity alignment (as used to align trajectories).
     `degenerate` is set when all weighted points lie on one line.
 
-    Example:
+    Examples:
         >>> import jax, jaxquat as jq, jax.numpy as jnp
         >>> src = jax.random.normal(jax.random.key(0), (1000, 20, 3))  # 1000 problems at once
         >>> q = jq.random(jax.random.key(1), (1000,))

@@ -45,12 +45,14 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
     Args:
         key_times: `(K,)` increasing key times.
         times: `(N,)` observation times.
-        source, target: `(N, 3)` a vector in the moving frame and its measurement in the fixed one.
+        source: `(N, 3)` a vector in the moving frame.
+        target: `(N, 3)` its measurement in the fixed frame.
         weights: `(N,)` non-negative weights.
         init: `(K, 4)` starting keys (default: a closed-form fit of the observations near each key).
         method: the interpolant, as in `jaxquat.interpolate`.
         smoothness: λ ≥ 0.
-        loss, loss_scale: optional robust loss, as in `jaxquat.fit.pose`.
+        loss: optional robust loss, as in `jaxquat.fit.pose`.
+        loss_scale: its scale, as in `jaxquat.fit.pose`.
 
     Returns:
         `TrajectoryResult(keys, rms, converged, steps)`; differentiable in the observations by
