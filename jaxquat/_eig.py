@@ -19,12 +19,59 @@ import jax
 import jax.numpy as jnp
 
 
+def _jacobi_rotation(a, v, p, q):
+    """One Jacobi rotation zeroing a[p, q] (Golub & Van Loan, Alg. 8.5.1), on the whole batch."""
+    apq, app, aqq = a[..., p, q], a[..., p, p], a[..., q, q]
+    nonzero = apq != 0
+    tau = (aqq - app) / jnp.where(nonzero, 2.0 * apq, 1.0)
+    t = jnp.where(tau >= 0, 1.0, -1.0) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
+    t = jnp.where(nonzero, t, 0.0)  # the smaller rotation angle, |θ| ≤ π/4
+    c = (1.0 / jnp.sqrt(1.0 + t * t))[..., None]
+    s = t[..., None] * c
+    ap, aq = a[..., :, p], a[..., :, q]
+    a = a.at[..., :, p].set(c * ap - s * aq).at[..., :, q].set(s * ap + c * aq)
+    ap, aq = a[..., p, :], a[..., q, :]
+    a = a.at[..., p, :].set(c * ap - s * aq).at[..., q, :].set(s * ap + c * aq)
+    vp, vq = v[..., :, p], v[..., :, q]
+    return a, v.at[..., :, p].set(c * vp - s * vq).at[..., :, q].set(s * vp + c * vq)
+
+
+def jacobi_eigh(a, sweeps: int | None = None):
+    """Eigenvalues `(..., n)` (unsorted) and eigenvectors (columns) of symmetric `(..., n, n)`.
+
+    Cyclic Jacobi in plain `jnp` on the whole batch: for the 4×4 matrices of Horn's method it is
+    as accurate as LAPACK (quadratic convergence: 6 sweeps reach float64 rounding, 5 float32's),
+    faster on XLA:CPU than the batched `syevd` custom call, partitions along a sharded batch like
+    any elementwise code, and avoids a deadlock of that custom call's thread pool when several
+    host devices share few cores (seen with jaxlib 0.10.2 and
+    `--xla_force_host_platform_device_count`).
+    """
+    n = a.shape[-1]
+    if sweeps is None:
+        sweeps = 6 if jnp.finfo(a.dtype).bits > 32 else 5
+    v = jnp.ones_like(a) * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)  # keeps a's sharding
+
+    def sweep(_, av):
+        for p in range(n):
+            for q in range(p + 1, n):
+                av = _jacobi_rotation(*av, p, q)
+        return av
+
+    a, v = jax.lax.fori_loop(0, sweeps, sweep, (a, v))
+    return jnp.diagonal(a, axis1=-2, axis2=-1), v
+
+
 @jax.custom_jvp
 def top_eigh(a):
     """`(λ_max, v, gap)` of symmetric `a` `(..., n, n)`: `v` unit (sign unspecified) and
     `gap = λ₁ − λ₂` (no derivative; it tells whether the top pair is unique)."""
-    w, u = jnp.linalg.eigh(a)
-    return w[..., -1], u[..., :, -1], w[..., -1] - w[..., -2]
+    w, u = jacobi_eigh(a)
+    top = jnp.argmax(w, axis=-1)
+    pick = jnp.broadcast_to(jnp.arange(a.shape[-1]), w.shape) == top[..., None]  # one-hot: no gather
+    v = jnp.sum(jnp.where(pick[..., None, :], u, 0.0), axis=-1)
+    lam = jnp.max(w, axis=-1)
+    second = jnp.max(jnp.where(pick, -jnp.inf, w), axis=-1)
+    return lam, v, lam - second
 
 
 @top_eigh.defjvp
