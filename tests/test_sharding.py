@@ -16,7 +16,8 @@ SCRIPT = Path(__file__).with_name("sharding_check.py")
 
 @pytest.mark.parametrize("axis_type", ["Explicit", "Auto"])
 def test_batched_functions_on_four_host_devices(axis_type):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+    env = {**os.environ, "XLA_FLAGS": flags.strip(), "JAX_PLATFORMS": "cpu"}
     run = subprocess.run([sys.executable, str(SCRIPT), axis_type], capture_output=True, text=True, env=env, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
     lines = [line for line in run.stdout.splitlines() if line.startswith(axis_type)]
