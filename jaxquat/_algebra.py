@@ -248,7 +248,7 @@ def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
         1.0
     """
     a, b = quats("angle_between", a=a, b=b)
-    w, x, y, z = C.relative(C.unstack(a), C.unstack(b))
+    w, x, y, z = C.hamilton(C.unstack(b), C.unstack(conjugate(a)))
     return 2.0 * _half_angle(w, C.sumsq(x, y, z))
 
 
@@ -264,7 +264,7 @@ def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
         0.25
     """
     a, b = quats("angle_between_squared", a=a, b=b)
-    w, x, y, z = C.relative(C.unstack(a), C.unstack(b))
+    w, x, y, z = C.hamilton(C.unstack(b), C.unstack(conjugate(a)))
     return 4.0 * _half_angle_sq(w, C.sumsq(x, y, z))
 
 
