@@ -65,7 +65,10 @@ def jacobi_eigh(a, sweeps: int | None = None):
 def top_eigh(a):
     """`(λ_max, v, gap)` of symmetric `a` `(..., n, n)`: `v` unit (sign unspecified) and
     `gap = λ₁ − λ₂` (no derivative; it tells whether the top pair is unique)."""
-    w, u = jacobi_eigh(a)
+    # LAPACK's batched eigh on one device; the Jacobi solver where several CPU devices share the
+    # cores (the custom call's thread pool deadlocked there) -- decided at trace time.
+    several_cpu_devices = jax.local_device_count() > 1 and jax.default_backend() == "cpu"
+    w, u = jacobi_eigh(a) if several_cpu_devices else jnp.linalg.eigh(a)
     top = jnp.argmax(w, axis=-1)
     pick = jnp.broadcast_to(jnp.arange(a.shape[-1]), w.shape) == top[..., None]  # one-hot: no gather
     v = jnp.sum(jnp.where(pick[..., None, :], u, 0.0), axis=-1)
