@@ -7,12 +7,13 @@ import functools
 import jax
 import jax.numpy as jnp
 from jax.lax.linalg import tridiagonal_solve
+from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
 from ._algebra import Quat, conjugate, multiply
 from ._explog import exp, log
-from ._sharding import batch_parallel, explicit_spec, spec
+from ._sharding import batch_parallel, explicit_spec
 from ._shapes import as_floats, check_last
 from ._slerp import slerp
 
@@ -147,7 +148,7 @@ def interpolate(
         )
     if lead_keys or lead_query:  # the keyframe lookup is a gather, which Explicit axes reject
         out = (lead_keys or (None,) * (quats.ndim - 2)) + (lead_query or (None,) * query.ndim) + (None,)
-        core = batch_parallel(core, out_spec=spec(*out))
+        core = batch_parallel(core, out_spec=P(*out))
     return core(times, quats, query)
 
 

@@ -13,7 +13,7 @@ splits the batch as it does on an Auto mesh, and gives the outputs the inputs' b
 from __future__ import annotations
 
 import jax
-from jax.sharding import AxisType, PartitionSpec as P
+from jax.sharding import AxisType
 
 
 def explicit_spec(x, ndim: int) -> tuple | None:
@@ -40,6 +40,3 @@ def batch_parallel(fn, out_spec):
     its outputs sharded as `out_spec` (Explicit sharding only; see the module docstring)."""
     return jax.sharding.auto_axes(fn, out_sharding=out_spec)
 
-
-def spec(*parts) -> P:
-    return P(*parts)

@@ -8,7 +8,9 @@ import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
 from .._shapes import as_floats, batch_shape, check_last
-from .._sharding import batch_parallel, explicit_mesh_in_context, explicit_spec, spec
+from jax.sharding import PartitionSpec as P
+
+from .._sharding import batch_parallel, explicit_mesh_in_context, explicit_spec
 from . import _closed, _iterative, _robust
 from ._result import FitResult
 
@@ -33,7 +35,7 @@ def _default_tol(dtype):
 
 
 def _iterate(source, target, w, q, t, s, opts):
-    """vmap the single-problem solver over the flattened batch (per device, if sharded)."""
+    """vmap the single-problem solver over the flattened batch (under Auto axes, if sharded)."""
     batch = source.shape[:-2]
 
     def local(*args):
@@ -43,7 +45,7 @@ def _iterate(source, target, w, q, t, s, opts):
         return tuple(x.reshape(lead + x.shape[1:]) for x in out)
 
     if explicit_mesh_in_context():  # optimistix/lineax do not trace under Explicit axes
-        local = batch_parallel(local, out_spec=spec(*(explicit_spec(source, len(batch)) or ())))
+        local = batch_parallel(local, out_spec=P(*(explicit_spec(source, len(batch)) or ())))
     return local(source, target, w, q, t, s)
 
 
