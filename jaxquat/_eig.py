@@ -15,6 +15,8 @@ through the same rule and never touch the lower eigenvectors. When the top eigen
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -36,6 +38,9 @@ def _jacobi_rotation(a, v, p, q):
     return a, v.at[..., :, p].set(c * vp - s * vq).at[..., :, q].set(s * vp + c * vq)
 
 
+# jit: called eagerly, a fori_loop over a fresh closure would compile a new program every call
+# (a kernel calling fit.pose in a loop ran out of memory maps that way); jitted, once per shape.
+@functools.partial(jax.jit, static_argnames="sweeps")
 def jacobi_eigh(a, sweeps: int | None = None):
     """Eigenvalues `(..., n)` (unsorted) and eigenvectors (columns) of symmetric `(..., n, n)`.
 

@@ -5,6 +5,10 @@ import jax.numpy as jnp
 import pytest
 from hypothesis import HealthCheck, settings
 
+# A script run in a subprocess by test_sharding.py, not a test module: keep --doctest-modules from
+# importing it into the workers.
+collect_ignore = ["sharding_check.py"]
+
 # Deterministic examples in CI; JIT compilation makes per-example deadlines meaningless.
 settings.register_profile(
     "ci",

@@ -8,24 +8,24 @@ check (1) the result equals the unsharded call, (2) every output is still sharde
 Prints one line per case and exits non-zero on the first failure.
 """
 
-import os
 import sys
 
-os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
-os.environ["JAX_PLATFORMS"] = "cpu"
+# The caller sets XLA_FLAGS=--xla_force_host_platform_device_count=4 in this process's
+# environment. This file must not set it itself: pytest's --doctest-modules imports every module
+# under tests/, and an os.environ change here leaked 4 fake devices into every test worker and,
+# through them, into the notebook kernels (see conftest.collect_ignore).
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import AxisType, NamedSharding, PartitionSpec as P
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-from jax.sharding import AxisType, NamedSharding, PartitionSpec as P  # noqa: E402
-
-import jaxquat as jq  # noqa: E402
+import jaxquat as jq
 
 CONSTANT_UNDER_AUTO = {"scale", "converged", "steps", "translation"}  # fields that are constants for some fits
 
 
 def main(axis_type: str) -> None:
-    assert jax.device_count() == 4, jax.devices()
+    assert jax.device_count() == 4, f"run with XLA_FLAGS=--xla_force_host_platform_device_count=4: {jax.devices()}"
     mesh = jax.make_mesh((4,), ("batch",), axis_types=(getattr(AxisType, axis_type),))
     batch, rep = NamedSharding(mesh, P("batch")), NamedSharding(mesh, P())
     k = jax.random.split(jax.random.key(0), 4)

@@ -1,6 +1,7 @@
 """jaxquat.fit: closed form against SciPy and a hand-written Umeyama, iterative solvers, robust
 losses, degeneracy, gradients through the fit, covariance, batching, real data."""
 
+import logging
 import numpy as np
 import jax
 import jax.numpy as jnp
@@ -308,3 +309,30 @@ def test_tum_similarity_with_noise_and_outliers_is_recovered(x64):
     assert float(jq.angle_between(robust.quaternion, oracle.quaternion)) < 1e-3
     assert abs(float(robust.scale) - s_true) < 2e-3
     assert np.linalg.norm(np.asarray(robust.translation) - t_true) < 5e-3
+
+
+def test_eager_calls_compile_once_per_configuration(caplog):
+    # Called outside jit (a notebook, a script), each configuration compiles once; repeated calls
+    # reuse it. Before the fits were jitted, optimistix's loops over fresh closures compiled again
+    # on every call, and an eager Jacobi loop did too, until a kernel ran out of memory maps.
+    from jaxquat._eig import jacobi_eigh
+
+    src = jax.random.normal(jax.random.key(0), (30, 3))
+    tgt = jq.rotate(jq.random(jax.random.key(1)), src)
+    times = jnp.linspace(0.0, 1.0, 30)
+    sym = jax.random.normal(jax.random.key(2), (5, 4, 4))
+    calls = {
+        "closed": lambda: jq.fit.pose(src, tgt),
+        "robust": lambda: jq.fit.rotation(src, tgt, loss="cauchy", loss_scale=0.1),
+        "levenberg-marquardt": lambda: jq.fit.pose(src, tgt, solver="levenberg-marquardt"),
+        "jaxopt-gauss-newton": lambda: jq.fit.rotation(src, tgt, solver="jaxopt-gauss-newton"),
+        "trajectory": lambda: jq.fit.trajectory(jnp.linspace(0.0, 1.0, 3), times, src, tgt),
+        "jacobi": lambda: jacobi_eigh(sym + jnp.swapaxes(sym, -1, -2)),
+    }
+    for name, call in calls.items():
+        jax.block_until_ready(call())
+        caplog.clear()
+        with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
+            jax.block_until_ready((call(), call()))
+        compiled = [r.getMessage()[:100] for r in caplog.records if "Compiling" in r.getMessage()]
+        assert not compiled, (name, compiled)

@@ -29,11 +29,9 @@ def test_notebook_runs_top_to_bottom(path, monkeypatch):
     # The kernel is started as `python`: make that this interpreter (the test environment).
     monkeypatch.setenv("PATH", os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
-    # The kernels compile with XLA's defaults, as a reader's would: under the suite's fast-compile
-    # flags (conftest.py) the LLVM JIT of a kernel failed with "Cannot allocate memory" in CI.
-    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
-                     if not f.startswith(("--xla_backend_optimization_level", "--xla_llvm_disable_expensive_passes")))
-    monkeypatch.setenv("XLA_FLAGS", flags)
+    # The kernels run with XLA's defaults, as a reader's would: neither the suite's fast-compile
+    # flags (conftest.py) nor anything else a test may have put in XLA_FLAGS.
+    monkeypatch.setenv("XLA_FLAGS", "")
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]

@@ -14,6 +14,15 @@ import pytest
 SCRIPT = Path(__file__).with_name("sharding_check.py")
 
 
+def test_the_suite_itself_runs_on_one_host_device():
+    # Regression: the check script once set the 4-device flag at import, and --doctest-modules
+    # imported it into every worker, so the whole suite (and the notebook kernels) ran on 4 devices.
+    import jax
+
+    assert "device_count" not in os.environ.get("XLA_FLAGS", "")
+    assert jax.local_device_count() == 1
+
+
 @pytest.mark.parametrize("axis_type", ["Explicit", "Auto"])
 def test_batched_functions_on_four_host_devices(axis_type):
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"

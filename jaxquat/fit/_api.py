@@ -5,6 +5,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import ArrayLike
 
 from .._shapes import as_floats, batch_shape, check_last
@@ -91,6 +92,17 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
     return result
 
 
+# One compiled program per configuration (solver, loss, flags, shapes): called eagerly, the fit
+# would otherwise dispatch op by op, and the solvers' loops over fresh closures would compile
+# again on every call. Options that are not arrays (solver, loss, tolerances) are static.
+_fit_jit = eqx.filter_jit(_fit)
+
+
+def _arrays(*xs):
+    """Array-likes as arrays before the jit boundary (a Python list would be a static argument)."""
+    return tuple(x if x is None or isinstance(x, (jax.Array, np.ndarray)) else jnp.asarray(x) for x in xs)
+
+
 _COMMON_DOC = """
     Args:
         source: `(..., M, 3)` points in the source frame.
@@ -138,7 +150,8 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
         >>> print(jq.angle(res.quaternion), res.converged, res.degenerate)
         0.5 True False
     """
-    return _fit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
+    source, target, weights, init = _arrays(source, target, weights, init)
+    return _fit_jit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
                 covariance=covariance, residuals=residuals, throw=throw)
 
@@ -161,7 +174,8 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
         >>> print(res.quaternion.shape, bool(jnp.allclose(res.scale, 2.0, atol=1e-4)))
         (1000, 4) True
     """
-    return _fit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
+    source, target, weights, init = _arrays(source, target, weights, init)
+    return _fit_jit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
                 covariance=covariance, residuals=residuals, throw=throw)
 

@@ -13,7 +13,7 @@ from .._interpolate import interpolate
 from .._rotvec import from_rotvec, to_rotvec
 from .._shapes import as_floats, check_last
 from . import _robust
-from ._api import rotation
+from ._api import _arrays, rotation
 
 
 class TrajectoryResult(eqx.Module):
@@ -58,6 +58,14 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
         `TrajectoryResult(keys, rms, converged, steps)`; differentiable in the observations by
         implicit differentiation (valid where `converged`).
     """
+    key_times, times, source, target, weights, init = _arrays(key_times, times, source, target, weights, init)
+    return _trajectory_jit(key_times, times, source, target, weights, init=init, method=method, smoothness=smoothness,
+                           loss=loss, loss_scale=loss_scale, max_steps=max_steps, rtol=rtol, atol=atol)
+
+
+@eqx.filter_jit  # one program per configuration (see fit._api._fit_jit)
+def _trajectory_jit(key_times, times, source, target, weights, *, init, method, smoothness, loss, loss_scale,
+                    max_steps, rtol, atol):
     key_times, times, source, target = as_floats(key_times, times, source, target)
     check_last("fit.trajectory", "source", source, 3)
     check_last("fit.trajectory", "target", target, 3)
