@@ -22,20 +22,30 @@ import jax.numpy as jnp
 
 
 def _jacobi_rotation(a, v, p, q):
-    """One Jacobi rotation zeroing a[p, q] (Golub & Van Loan, Alg. 8.5.1), on the whole batch."""
-    apq, app, aqq = a[..., p, q], a[..., p, p], a[..., q, q]
+    """One Jacobi rotation zeroing `a[p][q]` (Golub & Van Loan, Alg. 8.5.1) on the whole batch.
+
+    `a[i][j]` (i ≤ j) holds one entry of the symmetric matrix and `v[i][j]` one of the
+    eigenvector matrix, each as a batch-shaped array: every update is elementwise, so XLA fuses a
+    sweep into one loop over the batch (the `(..., n, n)` layout with scatters ran 3-4× slower).
+    """
+    n = len(v)
+    entry = lambda i, j: a[min(i, j)][max(i, j)]  # noqa: E731
+    apq, app, aqq = entry(p, q), entry(p, p), entry(q, q)
     nonzero = apq != 0
     tau = (aqq - app) / jnp.where(nonzero, 2.0 * apq, 1.0)
     t = jnp.where(tau >= 0, 1.0, -1.0) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
-    t = jnp.where(nonzero, t, 0.0)  # the smaller rotation angle, |θ| ≤ π/4
-    c = (1.0 / jnp.sqrt(1.0 + t * t))[..., None]
-    s = t[..., None] * c
-    ap, aq = a[..., :, p], a[..., :, q]
-    a = a.at[..., :, p].set(c * ap - s * aq).at[..., :, q].set(s * ap + c * aq)
-    ap, aq = a[..., p, :], a[..., q, :]
-    a = a.at[..., p, :].set(c * ap - s * aq).at[..., q, :].set(s * ap + c * aq)
-    vp, vq = v[..., :, p], v[..., :, q]
-    return a, v.at[..., :, p].set(c * vp - s * vq).at[..., :, q].set(s * vp + c * vq)
+    t = jnp.where(nonzero, t, 0.0)  # tan of the smaller rotation angle, |θ| ≤ π/4
+    c = jax.lax.rsqrt(1.0 + t * t)
+    s = t * c
+    a, v = [row[:] for row in a], [row[:] for row in v]
+    for r in range(n):
+        if r not in (p, q):
+            arp, arq = entry(r, p), entry(r, q)
+            a[min(r, p)][max(r, p)] = c * arp - s * arq
+            a[min(r, q)][max(r, q)] = s * arp + c * arq
+        v[r][p], v[r][q] = c * v[r][p] - s * v[r][q], s * v[r][p] + c * v[r][q]
+    a[p][p], a[q][q], a[p][q] = app - t * apq, aqq + t * apq, jnp.zeros_like(apq)
+    return a, v
 
 
 # jit: called eagerly, a fori_loop over a fresh closure would compile a new program every call
@@ -44,17 +54,21 @@ def _jacobi_rotation(a, v, p, q):
 def jacobi_eigh(a, sweeps: int | None = None):
     """Eigenvalues `(..., n)` (unsorted) and eigenvectors (columns) of symmetric `(..., n, n)`.
 
-    Cyclic Jacobi in plain `jnp` on the whole batch: for the 4×4 matrices of Horn's method it is
-    as accurate as LAPACK (quadratic convergence: 6 sweeps reach float64 rounding, 5 float32's),
-    faster on XLA:CPU than the batched `syevd` custom call, partitions along a sharded batch like
-    any elementwise code, and avoids a deadlock of that custom call's thread pool when several
-    host devices share few cores (seen with jaxlib 0.10.2 and
-    `--xla_force_host_platform_device_count`).
+    Cyclic Jacobi in plain `jnp` on the whole batch, for the small matrices of Horn's method,
+    Markley's mean and the 9D projection (n = 4). Quadratic convergence: 6 sweeps reach float64
+    rounding and 5 float32's (residual ‖AV − VΛ‖ ≤ 8 eps ‖A‖ on 2·10⁵ random, clustered and
+    badly scaled spectra; exactly repeated eigenvalues converge more slowly, ≤ 70 eps, and have
+    no unique eigenvectors anyway). On XLA:CPU it is 1.5-3× faster than the batched LAPACK
+    `syevd` custom call at B = 10⁴-10⁵ (`benchmarks/fit.py`), partitions along a sharded batch
+    like any elementwise code, and avoids that custom call's thread pool, which deadlocked when
+    several host devices shared few cores (jaxlib 0.10.2, `--xla_force_host_platform_device_count`).
     """
     n = a.shape[-1]
     if sweeps is None:
         sweeps = 6 if jnp.finfo(a.dtype).bits > 32 else 5
-    v = jnp.ones_like(a) * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)  # keeps a's sharding
+    one, zero = jnp.ones_like(a[..., 0, 0]), jnp.zeros_like(a[..., 0, 0])  # keep a's sharding
+    upper = [[a[..., i, j] if j >= i else None for j in range(n)] for i in range(n)]
+    eye = [[one if i == j else zero for j in range(n)] for i in range(n)]
 
     def sweep(_, av):
         for p in range(n):
@@ -62,18 +76,16 @@ def jacobi_eigh(a, sweeps: int | None = None):
                 av = _jacobi_rotation(*av, p, q)
         return av
 
-    a, v = jax.lax.fori_loop(0, sweeps, sweep, (a, v))
-    return jnp.diagonal(a, axis1=-2, axis2=-1), v
+    upper, vectors = jax.lax.fori_loop(0, sweeps, sweep, (upper, eye))
+    w = jnp.stack([upper[i][i] for i in range(n)], axis=-1)
+    return w, jnp.stack([jnp.stack(row, axis=-1) for row in vectors], axis=-2)
 
 
 @jax.custom_jvp
 def top_eigh(a):
     """`(λ_max, v, gap)` of symmetric `a` `(..., n, n)`: `v` unit (sign unspecified) and
     `gap = λ₁ − λ₂` (no derivative; it tells whether the top pair is unique)."""
-    # LAPACK's batched eigh on one device; the Jacobi solver where several CPU devices share the
-    # cores (the custom call's thread pool deadlocked there) -- decided at trace time.
-    several_cpu_devices = jax.local_device_count() > 1 and jax.default_backend() == "cpu"
-    w, u = jacobi_eigh(a) if several_cpu_devices else jnp.linalg.eigh(a)
+    w, u = jacobi_eigh(a)
     top = jnp.argmax(w, axis=-1)
     pick = jnp.broadcast_to(jnp.arange(a.shape[-1]), w.shape) == top[..., None]  # one-hot: no gather
     v = jnp.sum(jnp.where(pick[..., None, :], u, 0.0), axis=-1)

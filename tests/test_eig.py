@@ -1,0 +1,49 @@
+"""The cyclic Jacobi eigen-solver behind every top eigenpair (Horn's fit, Markley's mean, the 9D
+projection), against NumPy's LAPACK `eigh`."""
+
+import numpy as np
+import jax.numpy as jnp
+import pytest
+
+from jaxquat._eig import jacobi_eigh, top_eigh
+
+
+def _spectra(rng, batch):
+    q, _ = np.linalg.qr(rng.normal(size=batch + (4, 4)))
+    conj = lambda d: q @ (d[..., None] * np.swapaxes(q, -1, -2))  # noqa: E731
+    a = rng.normal(size=batch + (4, 4))
+    return {
+        "random": a + np.swapaxes(a, -1, -2),
+        "clustered": conj(np.stack([np.ones(batch), 1 + 1e-7 * rng.random(batch), -np.ones(batch), np.zeros(batch)], -1)),
+        "repeated pairs": conj(np.stack([np.ones(batch), np.ones(batch), -np.ones(batch), -np.ones(batch)], -1)),
+        "badly scaled": conj(10.0 ** rng.uniform(-6, 6, batch + (4,)) * np.sign(rng.normal(size=batch + (4,)))),
+        "diagonal": np.broadcast_to(np.diag([3.0, -1.0, 2.0, 0.5]), batch + (4, 4)),
+        "zero": np.zeros(batch + (4, 4)),
+    }
+
+
+@pytest.mark.parametrize("batch", [(), (500,), (3, 7)])
+def test_jacobi_matches_lapack(dtype, batch):
+    eps = float(jnp.finfo(dtype).eps)
+    for name, a in _spectra(np.random.default_rng(0), batch).items():
+        w, v = jacobi_eigh(jnp.asarray(a, dtype))
+        assert w.shape == batch + (4,) and v.shape == batch + (4, 4), name
+        w, v = np.asarray(w, np.float64), np.asarray(v, np.float64)
+        scale = np.maximum(np.max(np.abs(a), axis=(-1, -2)), np.finfo(np.float64).tiny)
+        expected = np.linalg.eigvalsh(a)
+        assert np.all(np.abs(np.sort(w, -1) - expected) <= 20 * eps * scale[..., None]), name
+        residual = np.max(np.abs(a @ v - v * w[..., None, :]), axis=(-1, -2))
+        assert np.all(residual <= 100 * eps * scale), (name, np.max(residual / scale) / eps)
+        assert np.allclose(np.swapaxes(v, -1, -2) @ v, np.eye(4), atol=20 * eps), name
+
+
+def test_top_eigenpair_and_gap(dtype):
+    a = _spectra(np.random.default_rng(1), (200,))["random"]
+    lam, v, gap = top_eigh(jnp.asarray(a, dtype))
+    expected = np.linalg.eigvalsh(a)
+    eps = float(jnp.finfo(dtype).eps)
+    scale = np.max(np.abs(a), axis=(-1, -2))
+    assert np.all(np.abs(np.asarray(lam) - expected[:, -1]) <= 20 * eps * scale)
+    assert np.all(np.abs(np.asarray(gap) - (expected[:, -1] - expected[:, -2])) <= 40 * eps * scale)
+    top = np.linalg.eigh(a)[1][..., -1]
+    assert np.all(np.abs(np.abs(np.sum(np.asarray(v, np.float64) * top, -1)) - 1) <= 1e3 * eps)  # sign free
