@@ -58,8 +58,9 @@ def jacobi_eigh(a, sweeps: int | None = None):
     Markley's mean and the 9D projection (n = 4). Quadratic convergence: 6 sweeps reach float64
     rounding and 5 float32's (residual ‖AV − VΛ‖ ≤ 8 eps ‖A‖ on 2·10⁵ random, clustered and
     badly scaled spectra; exactly repeated eigenvalues converge more slowly, ≤ 70 eps, and have
-    no unique eigenvectors anyway). On XLA:CPU it is 1.5-3× faster than the batched LAPACK
-    `syevd` custom call at B = 10⁴-10⁵ (`benchmarks/fit.py`), partitions along a sharded batch
+    no unique eigenvectors anyway). On XLA:CPU (2 cores) it is 3× faster than the batched
+    LAPACK `syevd` custom call in float32 and 1.5-2× in float64 at B = 10⁴-10⁵ (both jitted;
+    the end-to-end effect is in `benchmarks/fit.py`), partitions along a sharded batch
     like any elementwise code, and avoids that custom call's thread pool, which deadlocked when
     several host devices shared few cores (jaxlib 0.10.2, `--xla_force_host_platform_device_count`).
     """
