@@ -82,6 +82,32 @@ def jacobi_eigh(a, sweeps: int | None = None):
     return w, jnp.stack([jnp.stack(row, axis=-1) for row in vectors], axis=-2)
 
 
+def _spd_solve(b, r):
+    """`b⁻¹ r` for symmetric positive definite `b` `(..., n, n)` and `r` `(..., n)`.
+
+    Unrolled Cholesky on batch-shaped entries (elementwise, like `jacobi_eigh`): ~10× faster than
+    the batched LAPACK `getrf` custom call for 4×4 systems at B = 10⁴ on XLA:CPU, and plain `jnp`,
+    so it is differentiable again and partitions along a sharded batch. Pivots are floored at
+    eps·max(diag) so that rounding in a nearly singular `b` gives a huge, not a NaN, answer.
+    """
+    n = b.shape[-1]
+    floor = jnp.finfo(b.dtype).eps * jnp.max(jnp.abs(jnp.diagonal(b, axis1=-2, axis2=-1)), axis=-1)
+    low = [[None] * n for _ in range(n)]
+    for j in range(n):
+        pivot = b[..., j, j] - sum((low[j][k] ** 2 for k in range(j)), jnp.zeros_like(floor))
+        low[j][j] = jnp.sqrt(jnp.maximum(pivot, floor))
+        for i in range(j + 1, n):
+            dot = sum((low[i][k] * low[j][k] for k in range(j)), jnp.zeros_like(floor))
+            low[i][j] = (b[..., i, j] - dot) / low[j][j]
+    y = [None] * n
+    for i in range(n):  # L y = r
+        y[i] = (r[..., i] - sum((low[i][k] * y[k] for k in range(i)), jnp.zeros_like(floor))) / low[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):  # Lᵀ x = y
+        x[i] = (y[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(floor))) / low[i][i]
+    return jnp.stack(x, axis=-1)
+
+
 @jax.custom_jvp
 def top_eigh(a):
     """`(λ_max, v, gap)` of symmetric `a` `(..., n, n)`: `v` unit (sign unspecified) and
@@ -107,5 +133,5 @@ def _top_eigh_jvp(primals, tangents):
     eye = jnp.ones_like(a) * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)  # keeps a's sharding
     b = lam[..., None, None] * eye - a + v[..., :, None] * v[..., None, :]
     b = jnp.where(simple[..., None, None], b, eye)
-    dv = jnp.linalg.solve(b, (dav - v * dlam[..., None])[..., None])[..., 0]
+    dv = _spd_solve(b, dav - v * dlam[..., None])  # b is positive definite: eigenvalues 1 and λ − λⱼ
     return (lam, v, gap), (dlam, jnp.where(simple[..., None], dv, 0.0), jnp.zeros_like(gap))

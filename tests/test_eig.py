@@ -5,7 +5,7 @@ import numpy as np
 import jax.numpy as jnp
 import pytest
 
-from jaxquat._eig import jacobi_eigh, top_eigh
+from jaxquat._eig import _spd_solve, jacobi_eigh, top_eigh
 
 
 def _spectra(rng, batch):
@@ -47,3 +47,19 @@ def test_top_eigenpair_and_gap(dtype):
     assert np.all(np.abs(np.asarray(gap) - (expected[:, -1] - expected[:, -2])) <= 40 * eps * scale)
     top = np.linalg.eigh(a)[1][..., -1]
     assert np.all(np.abs(np.abs(np.sum(np.asarray(v, np.float64) * top, -1)) - 1) <= 1e3 * eps)  # sign free
+
+
+@pytest.mark.parametrize("condition", [1.0, 1e3, 1e6])
+def test_spd_solve_matches_lapack(dtype, condition):
+    # The top-eigenpair derivative solves (λI − A + vvᵀ) x = r: positive definite, with condition
+    # number λ₁/(λ₁ − λ₂) — large when the top gap is small.
+    rng = np.random.default_rng(2)
+    q, _ = np.linalg.qr(rng.normal(size=(300, 4, 4)))
+    d = np.geomspace(1.0, 1.0 / condition, 4) * rng.uniform(0.5, 2.0, (300, 1))
+    b = q @ (d[..., None] * np.swapaxes(q, -1, -2))
+    r = rng.normal(size=(300, 4))
+    x = np.asarray(_spd_solve(jnp.asarray(b, dtype), jnp.asarray(r, dtype)), np.float64)
+    expected = np.linalg.solve(b, r[..., None])[..., 0]
+    eps = float(jnp.finfo(dtype).eps)
+    err = np.linalg.norm(x - expected, axis=-1) / np.linalg.norm(expected, axis=-1)
+    assert np.all(err <= 50 * eps * condition), np.max(err) / (eps * condition)
