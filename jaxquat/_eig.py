@@ -131,7 +131,11 @@ def _top_eigh_jvp(primals, tangents):
     n = a.shape[-1]
     simple = jax.lax.stop_gradient(gap) > n * jnp.finfo(a.dtype).eps * jnp.maximum(jnp.abs(lam), 1.0)
     eye = jnp.ones_like(a) * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)  # keeps a's sharding
-    b = lam[..., None, None] * eye - a + v[..., :, None] * v[..., None, :]
+    # (λI − A + c vvᵀ)⁻¹ r = (λI − A)⁺ r for any c > 0, since r ⊥ v: c of the size of λ keeps b's
+    # condition number at |λ|/gap for any scaling of `a` (with c = 1, float32 gradients of a fit
+    # to points in millimetres were wrong by 100 %).
+    c = jax.lax.stop_gradient(jnp.maximum(jnp.abs(lam), gap))[..., None, None]
+    b = lam[..., None, None] * eye - a + c * v[..., :, None] * v[..., None, :]
     b = jnp.where(simple[..., None, None], b, eye)
-    dv = _spd_solve(b, dav - v * dlam[..., None])  # b is positive definite: eigenvalues 1 and λ − λⱼ
+    dv = _spd_solve(b, dav - v * dlam[..., None])  # b is positive definite: eigenvalues c and λ − λⱼ
     return (lam, v, gap), (dlam, jnp.where(simple[..., None], dv, 0.0), jnp.zeros_like(gap))

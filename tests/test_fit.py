@@ -336,3 +336,20 @@ def test_eager_calls_compile_once_per_configuration(caplog):
             jax.block_until_ready((call(), call()))
         compiled = [r.getMessage()[:100] for r in caplog.records if "Compiling" in r.getMessage()]
         assert not compiled, (name, compiled)
+
+
+@pytest.mark.parametrize("scale", [1e-4, 1e2, 1e4, 1e6])
+def test_closed_form_gradient_is_exact_at_any_coordinate_scale(dtype, scale):
+    # q(s·source, s·target) = q(source, target), so ∂q/∂target at scale s is (1/s) times the one
+    # at scale 1. Regression: the top-eigenpair derivative solved (λI − A + vvᵀ) x = r, whose
+    # condition number grows like λ ∝ s²; float32 gradients were 1 % off for points in
+    # millimetres (s = 100), 16 % at s = 10⁴, and float64 ones 1 % at s = 10⁶.
+    rng = np.random.default_rng(5)
+    src = rng.normal(size=(50, 3))
+    tgt = np.asarray(jq.rotate(jnp.asarray(random_quats(rng, 1)[0]), jnp.asarray(src))) + 0.01 * rng.normal(size=(50, 3))
+    f = lambda t, s: jq.fit.rotation(s, t).quaternion  # noqa: E731
+    with jax.enable_x64(True):
+        truth = np.asarray(jax.jacobian(f)(jnp.asarray(tgt), jnp.asarray(src)))
+    got = scale * np.asarray(jax.jacobian(f)(jnp.asarray(scale * tgt, dtype), jnp.asarray(scale * src, dtype)))
+    rel = np.max(np.abs(got - truth)) / np.max(np.abs(truth))
+    assert rel < (2e-5 if dtype == jnp.float32 else 1e-12), rel
