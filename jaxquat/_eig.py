@@ -133,7 +133,7 @@ def _top_eigh_jvp(primals, tangents):
     eye = jnp.ones_like(a) * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)  # keeps a's sharding
     # (λI − A + c vvᵀ)⁻¹ r = (λI − A)⁺ r for any c > 0, since r ⊥ v: c of the size of λ keeps b's
     # condition number at |λ|/gap for any scaling of `a` (with c = 1, float32 gradients of a fit
-    # to points in millimetres were wrong by 100 %).
+    # were 1 % off for points in millimetres and 16 % at a scale of 10⁴).
     c = jax.lax.stop_gradient(jnp.maximum(jnp.abs(lam), gap))[..., None, None]
     b = lam[..., None, None] * eye - a + c * v[..., :, None] * v[..., None, :]
     b = jnp.where(simple[..., None, None], b, eye)
