@@ -94,17 +94,17 @@ def _spd_solve(b, r):
     floor = jnp.finfo(b.dtype).eps * jnp.max(jnp.abs(jnp.diagonal(b, axis1=-2, axis2=-1)), axis=-1)
     low = [[None] * n for _ in range(n)]
     for j in range(n):
-        pivot = b[..., j, j] - sum((low[j][k] ** 2 for k in range(j)), jnp.zeros_like(floor))
+        pivot = b[..., j, j] - sum((low[j][k] ** 2 for k in range(j)), 0.0)
         low[j][j] = jnp.sqrt(jnp.maximum(pivot, floor))
         for i in range(j + 1, n):
-            dot = sum((low[i][k] * low[j][k] for k in range(j)), jnp.zeros_like(floor))
+            dot = sum((low[i][k] * low[j][k] for k in range(j)), 0.0)
             low[i][j] = (b[..., i, j] - dot) / low[j][j]
     y = [None] * n
     for i in range(n):  # L y = r
-        y[i] = (r[..., i] - sum((low[i][k] * y[k] for k in range(i)), jnp.zeros_like(floor))) / low[i][i]
+        y[i] = (r[..., i] - sum((low[i][k] * y[k] for k in range(i)), 0.0)) / low[i][i]
     x = [None] * n
     for i in reversed(range(n)):  # Lᵀ x = y
-        x[i] = (y[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(floor))) / low[i][i]
+        x[i] = (y[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), 0.0)) / low[i][i]
     return jnp.stack(x, axis=-1)
 
 

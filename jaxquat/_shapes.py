@@ -10,6 +10,7 @@ Policy (see README, "Conventions"):
 from __future__ import annotations
 
 import numpy as np
+import jax
 import jax.numpy as jnp
 
 
@@ -20,6 +21,12 @@ def float_dtype(*values) -> jnp.dtype:
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.result_type(float)
     return dtype
+
+
+def as_arrays(*values):
+    """Array-likes as arrays, None and arrays as they are: for arguments crossing a jit boundary
+    (`eqx.filter_jit` would make a Python list a static argument)."""
+    return tuple(v if v is None or isinstance(v, (jax.Array, np.ndarray)) else jnp.asarray(v) for v in values)
 
 
 def as_floats(*values):

@@ -5,10 +5,9 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import ArrayLike
 
-from .._shapes import as_floats, batch_shape, check_last
+from .._shapes import as_arrays, as_floats, batch_shape, check_last
 from jax.sharding import PartitionSpec as P
 
 from .._sharding import batch_parallel, explicit_mesh_in_context, explicit_spec
@@ -98,11 +97,6 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
 _fit_jit = eqx.filter_jit(_fit)
 
 
-def _arrays(*xs):
-    """Array-likes as arrays before the jit boundary (a Python list would be a static argument)."""
-    return tuple(x if x is None or isinstance(x, (jax.Array, np.ndarray)) else jnp.asarray(x) for x in xs)
-
-
 _COMMON_DOC = """
     Args:
         source: `(..., M, 3)` points in the source frame.
@@ -150,7 +144,7 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
         >>> print(jq.angle(res.quaternion), res.converged, res.degenerate)
         0.5 True False
     """
-    source, target, weights, init = _arrays(source, target, weights, init)
+    source, target, weights, init = as_arrays(source, target, weights, init)
     return _fit_jit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
                 covariance=covariance, residuals=residuals, throw=throw)
@@ -174,7 +168,7 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
         >>> print(res.quaternion.shape, bool(jnp.allclose(res.scale, 2.0, atol=1e-4)))
         (1000, 4) True
     """
-    source, target, weights, init = _arrays(source, target, weights, init)
+    source, target, weights, init = as_arrays(source, target, weights, init)
     return _fit_jit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
                 covariance=covariance, residuals=residuals, throw=throw)

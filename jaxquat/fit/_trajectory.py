@@ -11,9 +11,9 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .._algebra import conjugate, multiply, rotate
 from .._interpolate import interpolate
 from .._rotvec import from_rotvec, to_rotvec
-from .._shapes import as_floats, check_last
+from .._shapes import as_arrays, as_floats, check_last
 from . import _robust
-from ._api import _arrays, rotation
+from ._api import rotation
 
 
 class TrajectoryResult(eqx.Module):
@@ -58,7 +58,7 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
         `TrajectoryResult(keys, rms, converged, steps)`; differentiable in the observations by
         implicit differentiation (valid where `converged`).
     """
-    key_times, times, source, target, weights, init = _arrays(key_times, times, source, target, weights, init)
+    key_times, times, source, target, weights, init = as_arrays(key_times, times, source, target, weights, init)
     return _trajectory_jit(key_times, times, source, target, weights, init=init, method=method, smoothness=smoothness,
                            loss=loss, loss_scale=loss_scale, max_steps=max_steps, rtol=rtol, atol=atol)
 
