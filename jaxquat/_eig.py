@@ -10,7 +10,9 @@ only the top pair:
 (the added `v vᵀ` makes the matrix invertible without changing its action on the complement of
 v). The rule calls `top_eigh` and `solve` again, so it is itself differentiable: Hessians go
 through the same rule and never touch the lower eigenvectors. When the top eigenvalue repeats
-(the problem has no unique answer) the derivative of v is set to 0; callers flag that case.
+(the problem has no unique answer) the derivative of v is set to 0; callers flag that case. The
+test for a repeat is relative to the matrix's own size (`_simple_top`), so the derivative is
+scale-equivariant: `A` and `s·A` give the same `dv` for any `s > 0`, at any magnitude.
 """
 
 from __future__ import annotations
@@ -108,6 +110,19 @@ def _spd_solve(b, r):
     return jnp.stack(x, axis=-1)
 
 
+def _simple_top(a, gap):
+    """Whether the top eigenvalue is simple: `gap > n² eps max|aᵢⱼ|`, relative to the matrix.
+
+    `n max|aᵢⱼ|` bounds the spectral radius, and the eigenvalues' rounding error is a few eps of
+    it, so this is scale-free: a matrix and `s` times it are judged alike for any `s > 0` (the
+    former `gap > n eps max(|λ|, 1)` declared every fit to points below 1e-5 in float32, 1e-10
+    in float64, degenerate and returned a zero derivative). The zero matrix is not simple.
+    """
+    n = a.shape[-1]
+    size = jnp.max(jnp.abs(a), axis=(-2, -1))
+    return jax.lax.stop_gradient(gap) > (n * n * jnp.finfo(a.dtype).eps) * jax.lax.stop_gradient(size)
+
+
 @jax.custom_jvp
 def top_eigh(a):
     """`(λ_max, v, gap)` of symmetric `a` `(..., n, n)`: `v` unit (sign unspecified) and
@@ -129,7 +144,7 @@ def _top_eigh_jvp(primals, tangents):
     dav = jnp.einsum("...ij,...j->...i", da, v)
     dlam = jnp.einsum("...i,...i->...", v, dav)
     n = a.shape[-1]
-    simple = jax.lax.stop_gradient(gap) > n * jnp.finfo(a.dtype).eps * jnp.maximum(jnp.abs(lam), 1.0)
+    simple = _simple_top(a, gap)
     eye = jnp.ones_like(a) * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape)  # keeps a's sharding
     # (λI − A + c vvᵀ)⁻¹ r = (λI − A)⁺ r for any c > 0, since r ⊥ v: c of the size of λ keeps b's
     # condition number at |λ|/gap for any scaling of `a` (with c = 1, float32 gradients of a fit

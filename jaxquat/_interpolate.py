@@ -11,7 +11,8 @@ from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
-from ._algebra import Quat, conjugate, multiply
+from ._algebra import Quat, conjugate, multiply, normalize
+from ._checks import check_increasing, increasing
 from ._explog import exp, log
 from ._sharding import batch_parallel, explicit_spec
 from ._shapes import as_floats, check_last
@@ -20,18 +21,19 @@ from ._slerp import slerp
 METHODS = ("slerp", "squad", "spline")
 
 
-def _inputs(times, quats, query, method, outside):
+def _inputs(times, quats, query, method, outside, fn="interpolate"):
     if method not in METHODS:
-        raise ValueError(f"jaxquat.interpolate: method must be one of {METHODS}, got {method!r}.")
+        raise ValueError(f"jaxquat.{fn}: method must be one of {METHODS}, got {method!r}.")
     if outside not in ("clamp", "extrapolate"):
-        raise ValueError(f"jaxquat.interpolate: outside must be 'clamp' or 'extrapolate', got {outside!r}.")
+        raise ValueError(f"jaxquat.{fn}: outside must be 'clamp' or 'extrapolate', got {outside!r}.")
     times, quats, query = as_floats(times, quats, query)
-    check_last("interpolate", "quats", quats, 4)
+    check_last(fn, "quats", quats, 4)
     if times.ndim != 1 or times.shape[0] < 2 or quats.ndim < 2 or quats.shape[-2] != times.shape[0]:
         raise ValueError(
-            "jaxquat.interpolate: need `times` (K,) with K >= 2 and `quats` (..., K, 4); "
+            f"jaxquat.{fn}: need `times` (K,) with K >= 2 and `quats` (..., K, 4); "
             f"got times {tuple(times.shape)} and quats {tuple(quats.shape)}."
         )
+    check_increasing(fn, "times", times)  # concrete times; traced ones give NaN (see _interpolate)
     return times, quats, query
 
 
@@ -68,7 +70,16 @@ def _squad_controls(q):
 
 
 def _spline_second_derivatives(times, q):
-    """Natural cubic spline through the keyframe components: second derivatives (..., K, 4)."""
+    """Natural cubic spline through the keyframe components: second derivatives (..., K, 4).
+
+    K = 2 has no interior knot: the natural spline is the straight line (all zero). Half
+    precision solves in float32 (the tridiagonal solve has no float16 kernel, and its pivots
+    lose every digit there) and rounds the result back.
+    """
+    if times.shape[0] == 2:
+        return jnp.zeros_like(q)
+    if jnp.finfo(q.dtype).bits < 32:
+        return _spline_second_derivatives(times.astype(jnp.float32), q.astype(jnp.float32)).astype(q.dtype)
     h = jnp.diff(times)
     slopes = jnp.diff(q, axis=-2) / h.reshape((1,) * (q.ndim - 2) + (-1, 1))
     rhs = 6.0 * (slopes[..., 1:, :] - slopes[..., :-1, :])  # (..., K-2, 4)
@@ -153,7 +164,16 @@ def interpolate(
 
 
 def _interpolate(times, quats, query, *, method, outside):
-    quats = _same_hemisphere(quats)
+    out = _curve(times, quats, query, method=method, outside=outside)
+    # Unsorted (or NaN) key times have no meaning: concrete ones raised in `_inputs`; traced ones
+    # give NaN everywhere, never a finite orientation from the wrong segment.
+    return jnp.where(increasing(times), out, jnp.nan)
+
+
+def _curve(times, quats, query, *, method, outside):
+    # Keys are orientations: normalised first, so every method (squad's controls and the spline
+    # through R⁴ included) gives the same curve for `c·q` as for `q`; a zero key becomes NaN.
+    quats = _same_hemisphere(normalize(quats))
     i, u, h = _segments(times, query, outside)
     if method == "spline":
         return _spline_eval(quats, _spline_second_derivatives(times, quats), i, u, h)
@@ -182,7 +202,7 @@ def angular_velocity(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *, me
         >>> print(jq.angular_velocity(jnp.array([0.0, 1.0]), keys, jnp.array([0.3])))
         [[0.  0.  0.5]]
     """
-    times, quats, query = as_floats(times, quats, query)
+    times, quats, query = _inputs(times, quats, query, method, outside, fn="angular_velocity")
 
     def curve(t):
         return interpolate(times, quats, t, method=method, outside=outside)
@@ -204,7 +224,7 @@ def angular_acceleration(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *
         >>> print(alpha.shape, bool(jnp.abs(alpha).max() < 0.02))  # uniform turn: nearly 0
         (1, 3) True
     """
-    times, quats, query = as_floats(times, quats, query)
+    times, quats, query = _inputs(times, quats, query, method, outside, fn="angular_acceleration")
 
     def omega(t):
         return angular_velocity(times, quats, t, method=method, outside=outside)

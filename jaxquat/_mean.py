@@ -7,6 +7,7 @@ from jaxtyping import ArrayLike
 
 from ._algebra import Quat
 from ._eig import top_eigh
+from ._checks import check_nonnegative
 from ._shapes import as_floats, batch_shape, check_last
 
 
@@ -41,9 +42,33 @@ def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
     if q.ndim < 2:
         raise ValueError(f"jaxquat.mean: `q` must have shape (..., M, 4), got shape {tuple(q.shape)}.")
     batch = batch_shape("mean", q=q.shape[:-1], weights=weights.shape)
+    check_nonnegative("mean", "weights", weights)
     q = jnp.broadcast_to(q, batch + (4,))
     weights = jnp.broadcast_to(weights, batch)
-    unit = q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
-    a = jnp.einsum("...m,...mi,...mj->...ij", weights, unit, unit)
+    work = jnp.float32 if jnp.finfo(q.dtype).bits < 32 else q.dtype  # half precision: sums in float32
+    v = _top(q.astype(work), weights.astype(work)).astype(q.dtype)
+    return v
+
+
+def _top(q, weights):
+    # Zero-weight rows are padding: their non-finite entries are zeroed (0 · NaN would poison the
+    # sum) and zero rows get a unit stand-in, so a padded set gives exactly the dropped one's mean.
+    drop = (weights == 0)[..., None]
+    q = jnp.where(drop & ~jnp.isfinite(q), 0.0, q)
+    q = jnp.where(drop & jnp.all(q == 0, axis=-1, keepdims=True), 1.0, q)
+    a = jnp.einsum("...m,...mi,...mj->...ij", weights, *(2 * (_unit(q),)))
     _, v, _ = top_eigh(a)
-    return jnp.where(v[..., :1] < 0, -v, v)
+    v = jnp.where(v[..., :1] < 0, -v, v)
+    # No weight (an empty set, all weights zero) or a negative weight: no mean, NaN (never identity).
+    total = jnp.sum(weights, axis=-1)
+    valid = (total > 0) & ~jnp.any(weights < 0, axis=-1)
+    return jnp.where(valid[..., None], v, jnp.nan)
+
+
+def _unit(q):
+    """`q/‖q‖` at any magnitude: divided by its largest |component| first (an exact power of two),
+    so that squares neither overflow above ~1e19 nor underflow below ~1e-19 in float32."""
+    big = jnp.max(jnp.abs(q), axis=-1, keepdims=True)
+    _, e = jnp.frexp(jnp.where(big > 0, big, 1.0))
+    scaled = jnp.ldexp(q, -e)
+    return scaled / jnp.sqrt(jnp.sum(scaled * scaled, axis=-1, keepdims=True))

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
+from .._checks import check_nonnegative, check_positive
 from .._shapes import as_arrays, as_floats, batch_shape, check_last
 from jax.sharding import PartitionSpec as P
 
@@ -28,6 +29,38 @@ def _inputs(fn, source, target, weights):
     shape = batch_shape(fn, source=source.shape[:-1], target=target.shape[:-1], weights=weights.shape)
     b = lambda x, tail: jnp.broadcast_to(x, shape + tail)  # noqa: E731
     return b(source, (3,)), b(target, (3,)), b(weights, ())
+
+
+def _drop_padding(source, target, w):
+    """Zero the non-finite coordinates of zero-weight rows, so that `0 · NaN` never enters a sum.
+
+    Only non-finite entries are replaced: a finite row with zero weight keeps its coordinates, so
+    the derivative with respect to its weight stays the true one. A problem with no points (M = 0)
+    gets one zero-weight row: the solvers need a non-empty residual, and the fit is `degenerate`.
+    """
+    if source.shape[-2] == 0:
+        pad = lambda x: jnp.zeros(x.shape[:-2] + (1,) + x.shape[-1:], x.dtype)  # noqa: E731
+        return pad(source), pad(target), jnp.zeros(w.shape[:-1] + (1,), w.dtype)
+    drop = (w == 0)[..., None]
+    clean = lambda x: jnp.where(drop & ~jnp.isfinite(x), 0.0, x)  # noqa: E731
+    return clean(source), clean(target), w
+
+
+def _start(fn, init, batch, dtype):
+    """`init` checked against the batch shape, normalised (a non-unit start is a rotation too)."""
+    (init,) = as_floats(init)
+    check_last(fn, "init", init, 4)
+    if batch_shape(fn, source=batch, init=init.shape[:-1]) != tuple(batch):
+        raise ValueError(f"jaxquat.{fn}: `init` must have shape (4,) or a batch shape that broadcasts to the "
+                         f"problems' {tuple(batch)}, got shape {tuple(init.shape)}.")
+    init = jnp.broadcast_to(init.astype(dtype), tuple(batch) + (4,))
+    return init / jnp.sqrt(jnp.sum(init * init, axis=-1, keepdims=True))
+
+
+def _upcast(dtype):
+    """float16/bfloat16 fits compute in float32 (their eps makes every tolerance and degeneracy
+    test meaningless, and coordinates of a few hundred overflow their squares)."""
+    return jnp.float32 if jnp.finfo(dtype).bits < 32 else dtype
 
 
 def _default_tol(dtype):
@@ -55,6 +88,35 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
     _robust.check_loss(fn, loss)
     source, target, w = _inputs(f"fit.{fn}", source, target, weights)
     dtype = source.dtype
+    work = _upcast(dtype)
+    raw = (source, target)
+    source, target, w = (x.astype(work) for x in _drop_padding(source, target, w))
+    if init is not None:
+        init = _start(f"fit.{fn}", init, source.shape[:-2], work)
+    result = _solve(source, target, w, translation=translation, scale=scale, solver=solver, loss=loss,
+                    loss_scale=jnp.asarray(loss_scale, work), irls_steps=irls_steps, init=init, max_steps=max_steps,
+                    rtol=rtol, atol=atol, covariance=covariance)
+    if residuals:  # from the inputs as given: a NaN-padded row shows NaN here, never a made-up value
+        q, t, s = (x.astype(dtype) for x in result[:3])
+        result = result + (_closed.residuals(q, t, s, *raw),)
+    names = ("quaternion", "translation", "scale", "rms", "converged", "degenerate", "steps", "covariance",
+             "residuals")
+    out = dict(zip(names, result))
+    for k in ("quaternion", "translation", "scale", "rms", "covariance"):
+        if out.get(k) is not None:
+            out[k] = out[k].astype(dtype)
+    result = FitResult(**out)
+    if throw:
+        result = eqx.error_if(result, ~result.converged | result.degenerate,
+                              f"jaxquat.fit.{fn}: the fit did not converge or the data are degenerate "
+                              "(pass throw=False and read result.converged / result.degenerate per problem).")
+    return result
+
+
+def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, irls_steps, init, max_steps,
+           rtol, atol, covariance):
+    """The fit on clean inputs in the working dtype: (q, t, s, rms, converged, degenerate, steps, cov)."""
+    dtype = source.dtype
     rtol = _default_tol(dtype) if rtol is None else rtol
     atol = _default_tol(dtype) if atol is None else atol
     if loss is None:
@@ -66,7 +128,7 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
         steps = jnp.full_like(q[..., 0], irls_steps, jnp.int32)
     converged = jnp.ones_like(q[..., 0], bool)
     if init is not None:
-        q = jnp.broadcast_to(jnp.asarray(init, dtype), q.shape)
+        q = init
     if solver != "closed":
         opts = dict(translation=translation, scale=scale, loss=loss, loss_scale=loss_scale, solver=solver,
                     rtol=rtol, atol=atol, max_steps=max_steps)
@@ -75,26 +137,39 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
     r = _closed.residuals(q, t, s, source, target)
     wsum = jnp.sum(w, axis=-1)
     rms = jnp.sqrt(jnp.sum(w * jnp.sum(r * r, axis=-1), axis=-1) / jnp.where(wsum > 0, wsum, 1.0))
+    # Invalid options or data that could not raise (traced): negative weights, loss_scale <= 0 or NaN.
+    invalid = jnp.any(w < 0, axis=-1) | ~(loss_scale > 0)
+    nan = lambda x: jnp.where(invalid.reshape(invalid.shape + (1,) * (x.ndim - invalid.ndim)), jnp.nan, x)  # noqa: E731
+    q, t, s, rms = nan(q), nan(t), nan(s), nan(rms)
     cov = None
     if covariance:
         batch = q.shape[:-1]
         flat = lambda x: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
         one = lambda *a: _iterative.covariance_one(*a, translation=translation, scale=scale)  # noqa: E731
         cov = jax.vmap(one)(*(flat(x) for x in (q, t, s, source, target, w)))
-        cov = cov.reshape(batch + cov.shape[1:])
-    result = FitResult(quaternion=q, translation=t, scale=s, rms=rms, converged=converged, degenerate=degenerate,
-                       steps=steps.astype(jnp.int32), covariance=cov, residuals=r if residuals else None)
-    if throw:
-        result = eqx.error_if(result, ~converged | degenerate,
-                              f"jaxquat.fit.{fn}: the fit did not converge or the data are degenerate "
-                              "(pass throw=False and read result.converged / result.degenerate per problem).")
-    return result
+        cov = nan(jnp.where(degenerate[..., None, None], jnp.nan, cov.reshape(batch + cov.shape[1:])))
+    # Never converged=True beside a NaN answer (jaxopt's Gauss-Newton reported success on NaN).
+    finite = lambda x, k: jnp.all(jnp.isfinite(x), axis=tuple(range(x.ndim - k, x.ndim)))  # noqa: E731
+    converged = converged & finite(q, 1) & finite(t, 1) & finite(s, 0) & finite(rms, 0)
+    return q, t, s, rms, converged, degenerate, steps.astype(jnp.int32), cov
 
 
 # One compiled program per configuration (solver, loss, flags, shapes): called eagerly, the fit
 # would otherwise dispatch op by op, and the solvers' loops over fresh closures would compile
 # again on every call. Options that are not arrays (solver, loss, tolerances) are static.
 _fit_jit = eqx.filter_jit(_fit)
+
+
+def _check_options(fn, solver, weights, loss_scale, irls_steps, init):
+    """The checks that need values: raised here, outside the jitted fit, when the values are known."""
+    fn = f"fit.{fn}"
+    if init is not None and isinstance(solver, str) and solver == "closed":
+        raise ValueError(f"jaxquat.{fn}: `init` is the start of an iterative solver; the closed form "
+                         "(solver='closed') needs none and would ignore it. Pass solver=... as well.")
+    if isinstance(irls_steps, bool) or not isinstance(irls_steps, int) or irls_steps < 0:
+        raise ValueError(f"jaxquat.{fn}: `irls_steps` must be an int >= 0, got {irls_steps!r}.")
+    check_positive(fn, "loss_scale", loss_scale)
+    check_nonnegative(fn, "weights", weights)
 
 
 _COMMON_DOC = """
@@ -144,6 +219,7 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
         >>> print(jq.angle(res.quaternion), res.converged, res.degenerate)
         0.5 True False
     """
+    _check_options("rotation", solver, weights, loss_scale, irls_steps, init)
     source, target, weights, init = as_arrays(source, target, weights, init)
     return _fit_jit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
@@ -168,6 +244,7 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
         >>> print(res.quaternion.shape, bool(jnp.allclose(res.scale, 2.0, atol=1e-4)))
         (1000, 4) True
     """
+    _check_options("pose", solver, weights, loss_scale, irls_steps, init)
     source, target, weights, init = as_arrays(source, target, weights, init)
     return _fit_jit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,

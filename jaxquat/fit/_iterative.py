@@ -10,6 +10,7 @@ start, so implicit differentiation of the optimum gives the true derivative of t
 from __future__ import annotations
 
 import jax
+import jax.scipy.linalg
 import jax.numpy as jnp
 import optimistix as optx
 
@@ -34,11 +35,18 @@ def _unpack(y, q0, t0, s0, translation, scale):
     return q, t, s
 
 
+def _sqrt_weight(w):
+    """√w with a zero (not infinite) derivative at w = 0: a zero-weight (padding) row must not
+    turn the implicit gradient into `0 · ∞ = NaN`."""
+    positive = w > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, w, 1.0)), 0.0)
+
+
 def _residual_fn(translation, scale, loss, loss_scale):
     def residual(y, args):
         q0, t0, s0, source, target, w = args
         q, t, s = _unpack(y, q0, t0, s0, translation, scale)
-        r = jnp.sqrt(w)[:, None] * _closed.residuals(q, t, s, source, target)
+        r = _sqrt_weight(w)[:, None] * _closed.residuals(q, t, s, source, target)
         if loss is not None:
             e = jnp.sum(r * r, axis=-1)
             r = r * jnp.sqrt(_robust.ratio(loss, e, loss_scale))[:, None]
@@ -122,7 +130,13 @@ def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, 
 
 
 def covariance_one(q, t, s, source, target, w, *, translation, scale):
-    """`σ² (JᵀJ)⁻¹` in the chart at the solution, σ² = Σ wᵢ‖rᵢ‖² / (3 M_eff − p)."""
+    """`σ² (JᵀJ)⁻¹` in the chart at the solution, σ² = Σ wᵢ‖rᵢ‖² / (3 M_eff − p).
+
+    The inverse is `L⁻ᵀ L⁻¹` from the Cholesky factor `JᵀJ = L Lᵀ`, symmetrised: a Gram matrix,
+    so it is symmetric positive semi-definite by construction (`inv` of a nearly singular JᵀJ
+    gave negative variances). A JᵀJ that is not positive definite, or no residual degree of
+    freedom left (3 M_eff ≤ p), gives NaN: the covariance is undefined there.
+    """
     p = 3 + 3 * translation + scale
     residual = _residual_fn(translation, scale, None, 1.0)
     args = (q, t, s, source, target, w)
@@ -130,5 +144,8 @@ def covariance_one(q, t, s, source, target, w, *, translation, scale):
     jac = jax.jacfwd(residual)(y, args)
     r = residual(y, args)
     dof = (3 * jnp.sum(w > 0) - p).astype(r.dtype)
-    sigma2 = jnp.sum(r * r) / jnp.maximum(dof, 1.0)
-    return sigma2 * jnp.linalg.inv(jac.T @ jac)
+    sigma2 = jnp.where(dof > 0, jnp.sum(r * r) / jnp.maximum(dof, 1.0), jnp.nan)
+    low = jnp.linalg.cholesky(jac.T @ jac)  # NaN unless positive definite
+    inv_low = jax.scipy.linalg.solve_triangular(low, jnp.eye(p, dtype=low.dtype), lower=True)
+    cov = sigma2 * (inv_low.T @ inv_low)
+    return 0.5 * (cov + cov.T)

@@ -5,15 +5,18 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from .._algebra import conjugate, multiply, rotate
-from .._interpolate import interpolate
+from .._algebra import conjugate, multiply, normalize, rotate
+from .._checks import check_increasing, check_nonnegative, check_positive, increasing, is_concrete
+from .._interpolate import METHODS, interpolate
 from .._rotvec import from_rotvec, to_rotvec
-from .._shapes import as_arrays, as_floats, check_last
+from .._shapes import as_arrays, float_dtype
 from . import _robust
 from ._api import rotation
+from ._iterative import _sqrt_weight
 
 
 class TrajectoryResult(eqx.Module):
@@ -59,20 +62,58 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
         implicit differentiation (valid where `converged`).
     """
     key_times, times, source, target, weights, init = as_arrays(key_times, times, source, target, weights, init)
+    if method not in METHODS:
+        raise ValueError(f"jaxquat.fit.trajectory: method must be one of {METHODS}, got {method!r}.")
+    _robust.check_loss("trajectory", loss)
+    check_increasing("fit.trajectory", "key_times", key_times)
+    check_nonnegative("fit.trajectory", "weights", weights)
+    check_positive("fit.trajectory", "loss_scale", loss_scale)
+    if is_concrete(smoothness) and not np.all(np.asarray(smoothness) >= 0):
+        raise ValueError(f"jaxquat.fit.trajectory: `smoothness` must be >= 0 (and not NaN), got {smoothness!r}.")
     return _trajectory_jit(key_times, times, source, target, weights, init=init, method=method, smoothness=smoothness,
                            loss=loss, loss_scale=loss_scale, max_steps=max_steps, rtol=rtol, atol=atol)
+
+
+def _shaped(key_times, times, source, target, weights, init):
+    """Convert and check every argument against `times` `(N,)` and `key_times` `(K,)`, naming
+    `fit.trajectory` (not the functions it calls) in each message."""
+    fn = "jaxquat.fit.trajectory"
+    arrays = [x for x in (key_times, times, source, target, weights, init) if x is not None]
+    dtype = float_dtype(*arrays)
+    key_times, times, source, target = (jnp.asarray(x, dtype) for x in (key_times, times, source, target))
+    if key_times.ndim != 1 or key_times.shape[0] < 2:
+        raise ValueError(f"{fn}: `key_times` must have shape (K,) with K >= 2, got shape {tuple(key_times.shape)}.")
+    if times.ndim != 1 or times.shape[0] == 0:
+        raise ValueError(f"{fn}: `times` must have shape (N,) with N >= 1 observations, got shape {tuple(times.shape)}.")
+    n, k = times.shape[0], key_times.shape[0]
+    weights = jnp.ones(times.shape, dtype) if weights is None else jnp.asarray(weights, dtype)
+    init = None if init is None else jnp.asarray(init, dtype)
+    for name, x, shape in (("source", source, (n, 3)), ("target", target, (n, 3)), ("weights", weights, (n,)),
+                           ("init", init, (k, 4))):
+        if x is not None and tuple(x.shape) != shape:
+            against = f"`key_times` {(k,)}" if name == "init" else f"`times` {(n,)}"
+            raise ValueError(f"{fn}: `{name}` must have shape {shape} to match {against}, got shape {tuple(x.shape)}.")
+    return key_times, times, source, target, weights, init
 
 
 @eqx.filter_jit  # one program per configuration (see fit._api._fit_jit)
 def _trajectory_jit(key_times, times, source, target, weights, *, init, method, smoothness, loss, loss_scale,
                     max_steps, rtol, atol):
-    key_times, times, source, target = as_floats(key_times, times, source, target)
-    check_last("fit.trajectory", "source", source, 3)
-    check_last("fit.trajectory", "target", target, 3)
-    weights = jnp.ones(times.shape, times.dtype) if weights is None else jnp.asarray(weights, times.dtype)
-    _robust.check_loss("trajectory", loss)
-    tol = float(jnp.finfo(times.dtype).eps) ** 0.75
-    q0 = _initial_keys(key_times, times, source, target, weights) if init is None else jnp.asarray(init, times.dtype)
+    key_times, times, source, target, weights, init = _shaped(key_times, times, source, target, weights, init)
+    dtype = times.dtype
+    if jnp.finfo(dtype).bits < 32:  # half precision: solve in float32, round the keys back
+        up = lambda x: None if x is None else x.astype(jnp.float32)  # noqa: E731
+        res = _trajectory_jit(*(up(x) for x in (key_times, times, source, target, weights)), init=up(init),
+                              method=method, smoothness=smoothness, loss=loss, loss_scale=loss_scale,
+                              max_steps=max_steps, rtol=rtol, atol=atol)
+        return eqx.tree_at(lambda r: (r.keys, r.rms), res, (res.keys.astype(dtype), res.rms.astype(dtype)))
+    # zero-weight rows are padding: non-finite entries there must not reach a sum (0 · NaN = NaN)
+    drop = weights == 0
+    times = jnp.where(drop & ~jnp.isfinite(times), key_times[0], times)
+    source, target = (jnp.where(drop[:, None] & ~jnp.isfinite(x), 0.0, x) for x in (source, target))
+    loss_scale, smoothness = jnp.asarray(loss_scale, dtype), jnp.asarray(smoothness, dtype)
+    tol = float(jnp.finfo(dtype).eps) ** 0.75
+    q0 = _initial_keys(key_times, times, source, target, weights) if init is None else normalize(init)
     q0 = jax.lax.stop_gradient(q0)
 
     def keys_of(y):
@@ -81,7 +122,7 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     def residual(y, args):
         src, tgt, w = args
         q = interpolate(key_times, keys_of(y), times, method=method)
-        r = jnp.sqrt(w)[:, None] * (rotate(q, src) - tgt)
+        r = _sqrt_weight(w)[:, None] * (rotate(q, src) - tgt)
         if loss is not None:
             r = r * jnp.sqrt(_robust.ratio(loss, jnp.sum(r * r, axis=-1), loss_scale))[:, None]
         k = keys_of(y)
@@ -95,7 +136,13 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     keys = keys_of(sol.value)
     q = interpolate(key_times, keys, times, method=method)
     e = jnp.sum((rotate(q, source) - target) ** 2, axis=-1)
-    rms = jnp.sqrt(jnp.sum(weights * e) / jnp.sum(weights))
-    return TrajectoryResult(keys=jnp.where(keys[..., :1] < 0, -keys, keys), rms=rms,
-                            converged=sol.result == optx.RESULTS.successful,
+    wsum = jnp.sum(weights)
+    rms = jnp.sqrt(jnp.sum(weights * e) / jnp.where(wsum > 0, wsum, 1.0))
+    # Values that could not raise here (traced): unsorted or NaN key times, negative weights,
+    # loss_scale <= 0, smoothness < 0. No answer then, and never converged=True beside a NaN.
+    valid = increasing(key_times) & ~jnp.any(weights < 0) & (loss_scale > 0) & (smoothness >= 0)
+    keys = jnp.where(valid, jnp.where(keys[..., :1] < 0, -keys, keys), jnp.nan)
+    rms = jnp.where(valid, rms, jnp.nan)
+    converged = (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(keys)) & jnp.isfinite(rms)
+    return TrajectoryResult(keys=keys, rms=rms, converged=converged,
                             steps=jnp.asarray(sol.stats["num_steps"], jnp.int32))
