@@ -6,7 +6,7 @@ from importlib.resources import files
 
 import numpy as np
 
-from ._trajectory_io import associate, read_trajectory
+from ._trajectory_io import associate, check_association, read_trajectory
 
 
 def _in_float64(fn):
@@ -41,6 +41,7 @@ def align(est_path, gt_path, *, scale=False, fmt="tum", max_diff=0.01, offset=0.
     """Associate two trajectories by timestamp, fit est -> gt, print the transform and the RMSE."""
     import jaxquat as jq
 
+    check_association(max_diff, offset)  # before reading: a bad option is reported at once
     t_est, p_est, _ = read_trajectory(est_path, fmt)
     t_gt, p_gt, _ = read_trajectory(gt_path, fmt)
     i, j = associate(t_est, t_gt, max_diff, offset)

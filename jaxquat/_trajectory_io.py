@@ -1,12 +1,29 @@
-"""Reading trajectory files and associating them by timestamp (for `python -m jaxquat align`)."""
+"""Reading trajectory files and associating them by timestamp (for the command line's verbs).
+
+Reading is two-speed. The fast path reads the file's bytes once, checks that they are text
+(no NUL byte, UTF-8), and parses them with NumPy's C `loadtxt`; the result is validated with
+array operations (finite values, bounded coordinates, non-zero quaternions). Only when that
+fails does a precise line-by-line parser run, to name the file, the line and the reason; it is
+slow (pure Python), but it runs on files that are wrong anyway. A 10⁶-line TUM file reads in
+about `loadtxt`'s own time and memory (see README, "Numerical policies").
+"""
 
 from __future__ import annotations
 
+import io
+import os
+import stat
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 COLUMNS = "timestamp tx ty tz qx qy qz qw"
+# Larger coordinates overflow float64 when squared and summed (a fit, an RMSE): rejected, with
+# the line, rather than returned as an infinite error.
+MAX_COORDINATE = 1e100
+# Trajectory files are read whole; a regular file above this size is refused (10⁸ poses).
+MAX_BYTES = 1 << 33
 
 
 class TrajectoryFileError(ValueError):
@@ -18,39 +35,125 @@ def read_trajectory(path, fmt: str = "tum"):
 
     `fmt="tum"`: whitespace-separated `timestamp tx ty tz qx qy qz qw`, `#` comments.
     `fmt="csv"`: the same eight columns separated by commas; a non-numeric first line is a header.
+    Poses come back sorted by time (stable). Errors are `TrajectoryFileError` naming the file,
+    the line and the reason: not a regular file (devices, pipes and directories are refused), not
+    text (a NUL byte, UTF-16, invalid UTF-8), a field that is not a number, a line without 8
+    values, a non-finite value, a coordinate beyond ±1e100, a zero quaternion, fewer than 3 poses.
     """
     if fmt not in ("tum", "csv"):
         raise ValueError(f"unknown format {fmt!r} (use 'tum' or 'csv')")
-    rows, path = [], Path(path)
+    path = Path(path)
+    data = _read_bytes(path)
+    if data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte-order mark (Windows editors): not data
+        data = data[3:]
+    _check_text(path, data)
+    values = _parse_fast(data, fmt)
+    if values is None or not _valid(values):
+        values = _parse_precise(path, data.decode("utf-8"), fmt)  # raises with the line, or agrees
+    del data
+    if len(values) < 3:
+        raise TrajectoryFileError(f"{path}: need at least 3 poses, found {len(values)}")
+    if np.any(values[1:, 0] < values[:-1, 0]):
+        values = values[np.argsort(values[:, 0], kind="stable")]
+    q = values[:, [7, 4, 5, 6]]
+    q /= np.abs(q).max(axis=1, keepdims=True)  # first: the norm of components above 1e154 overflows
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return values[:, 0].copy(), values[:, 1:4].copy(), q
+
+
+def _read_bytes(path: Path) -> bytes:
     try:
-        lines = path.read_text().splitlines()
+        info = os.stat(path)  # before opening: opening a FIFO would block until a writer comes
     except OSError as e:
         raise TrajectoryFileError(f"{path}: cannot read: {e.strerror}") from None
-    for number, line in enumerate(lines, start=1):
-        text = line.split("#", 1)[0].strip()
-        if not text:
+    if not stat.S_ISREG(info.st_mode):
+        kind = ("a directory" if stat.S_ISDIR(info.st_mode) else "a pipe" if stat.S_ISFIFO(info.st_mode)
+                else "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else "not a file")
+        raise TrajectoryFileError(f"{path}: cannot read: not a regular file ({kind})")
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_BYTES + 1)
+    except OSError as e:
+        raise TrajectoryFileError(f"{path}: cannot read: {e.strerror}") from None
+    if len(data) > MAX_BYTES:
+        raise TrajectoryFileError(f"{path}: cannot read: larger than {MAX_BYTES} bytes")
+    return data
+
+
+def _where(data: bytes, offset: int) -> tuple[int, int]:
+    """1-based (line, column) of byte `offset`."""
+    line_start = data.rfind(b"\n", 0, offset) + 1
+    return data.count(b"\n", 0, offset) + 1, offset - line_start + 1
+
+
+def _check_text(path: Path, data: bytes) -> None:
+    """Text or a clear error: NUL bytes and encodings are reported by position, never echoed."""
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise TrajectoryFileError(f"{path}:1: UTF-16 text (byte-order mark): save the file as UTF-8 or ASCII")
+    nul = data.find(b"\0")
+    if nul >= 0:
+        line, col = _where(data, nul)
+        raise TrajectoryFileError(f"{path}:{line}: NUL byte at column {col}: a binary or UTF-16 file, not text")
+    if data.isascii():
+        return
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line, col = _where(data, e.start)
+        raise TrajectoryFileError(f"{path}:{line}: not UTF-8 text: byte 0x{data[e.start]:02x} at column {col} "
+                                  "(save the file as UTF-8)") from None
+
+
+def _parse_fast(data: bytes, fmt: str):
+    """NumPy's C parser on the whole file; None if it refuses (the precise parser then says why)."""
+    delimiter = "," if fmt == "csv" else None
+    skip = 0
+    if fmt == "csv":  # a non-numeric first line is a header
+        first = data.split(b"\n", 1)[0].split(b"#", 1)[0].strip()
+        skip = int(bool(first) and not all(_is_float(f.decode("utf-8", "replace")) for f in first.split(b",")))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "input contained no data" for an empty file
+            values = np.loadtxt(io.BytesIO(data), dtype=np.float64, comments="#", delimiter=delimiter,
+                                skiprows=skip, ndmin=2)
+    except ValueError:
+        return None
+    return values if values.shape[1:] == (8,) else None
+
+
+def _valid(values) -> bool:
+    finite = np.isfinite(values).all()
+    small = np.abs(values[:, 1:4]).max(initial=0.0) <= MAX_COORDINATE
+    return bool(finite and small and np.all(np.any(values[:, 4:] != 0, axis=1)))
+
+
+def _parse_precise(path: Path, text: str, fmt: str):
+    """Line by line, with the first problem reported by line; the rows if there is none."""
+    rows = []
+    for number, line in enumerate(text.split("\n"), start=1):
+        content = line.split("#", 1)[0].strip()
+        if not content:
             continue
-        fields = text.split(",") if fmt == "csv" else text.split()
+        fields = content.split(",") if fmt == "csv" else content.split()
         try:
             values = [float(f) for f in fields]
         except ValueError:
             if fmt == "csv" and not rows and number == 1:
                 continue  # header
-            bad = next(f for f in fields if not _is_float(f))
-            raise TrajectoryFileError(f"{path}:{number}: not a number: {bad.strip()!r}") from None
+            bad = next(f for f in fields if not _is_float(f)).strip()
+            shown = repr(bad[:40]) + ("..." if len(bad) > 40 else "")
+            raise TrajectoryFileError(f"{path}:{number}: not a number: {shown}") from None
         if len(values) != 8:
             raise TrajectoryFileError(f"{path}:{number}: expected 8 values ({COLUMNS}), got {len(values)}")
         if not np.all(np.isfinite(values)):
             raise TrajectoryFileError(f"{path}:{number}: non-finite value")
-        if np.linalg.norm(values[4:]) == 0:
+        if np.max(np.abs(values[1:4])) > MAX_COORDINATE:
+            raise TrajectoryFileError(f"{path}:{number}: position beyond ±{MAX_COORDINATE:g} "
+                                      "(it would overflow when squared)")
+        if not any(values[4:]):
             raise TrajectoryFileError(f"{path}:{number}: zero quaternion")
         rows.append(values)
-    if len(rows) < 3:
-        raise TrajectoryFileError(f"{path}: need at least 3 poses, found {len(rows)}")
-    data = np.array(rows)
-    data = data[np.argsort(data[:, 0], kind="stable")]
-    q = np.concatenate([data[:, 7:8], data[:, 4:7]], axis=1)
-    return data[:, 0], data[:, 1:4], q / np.linalg.norm(q, axis=1, keepdims=True)
+    return np.array(rows, dtype=np.float64).reshape(-1, 8)
 
 
 def _is_float(text: str) -> bool:
@@ -61,23 +164,36 @@ def _is_float(text: str) -> bool:
         return False
 
 
+def check_association(max_diff, offset) -> None:
+    """ValueError unless `max_diff >= 0` (`inf` allowed) and `offset` is finite: a NaN `max_diff`
+    made every comparison False, which switched the time test off (298 of 300 poses "matched")."""
+    if not max_diff >= 0:
+        raise ValueError(f"max_diff (--max-diff) must be a number of seconds >= 0, got {max_diff!r}")
+    if not np.isfinite(offset):
+        raise ValueError(f"offset (--offset) must be a finite number of seconds, got {offset!r}")
+
+
 def associate(first, second, max_diff: float = 0.01, offset: float = 0.0):
     """Index pairs `(i, j)` matching stamps `first[i]` and `second[j] + offset` within `max_diff`.
 
     Each stamp is used once; closer pairs win (the rule of the TUM tools and evo). Both inputs
-    are sorted stamps.
+    are sorted stamps. An empty side gives no pairs. `max_diff` must be ≥ 0 (`inf`: any
+    distance) and `offset` finite; NaN in either is a `ValueError`.
     """
+    check_association(max_diff, offset)
     first, second = np.asarray(first, float), np.asarray(second, float) + offset
-    j = np.clip(np.searchsorted(second, first), 1, len(second) - 1)
-    j = np.where(np.abs(second[j - 1] - first) <= np.abs(second[j] - first), j - 1, j)
+    none = np.zeros(0, int)
+    if len(first) == 0 or len(second) == 0:
+        return none, none.copy()
+    # the nearest `second` stamp of each `first` stamp: its right neighbour or the one before
+    j = np.clip(np.searchsorted(second, first), 1, max(len(second) - 1, 1))
+    j = np.minimum(j, len(second) - 1)
+    left = np.maximum(j - 1, 0)
+    j = np.where(np.abs(second[left] - first) <= np.abs(second[j] - first), left, j)
     diff = np.abs(second[j] - first)
+    # greedy by distance, each `second` stamp used once: for each j, the closest i (first in a tie)
     order = np.argsort(diff, kind="stable")
-    used, pairs = set(), []
-    for i in order:
-        if diff[i] > max_diff:
-            break
-        if j[i] not in used:
-            used.add(j[i])
-            pairs.append((i, j[i]))
-    pairs.sort()
-    return np.array([p[0] for p in pairs], int), np.array([p[1] for p in pairs], int)
+    order = order[diff[order] <= max_diff]
+    _, winner = np.unique(j[order], return_index=True)
+    i = np.sort(order[winner])
+    return i, j[i]

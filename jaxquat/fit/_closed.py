@@ -39,6 +39,10 @@ def _is_degenerate(a, w, wsum, lam, gap):
     invariant of C, which costs no eigendecomposition (it lies within 3× of e₁e₂).
     """
     c = jnp.einsum("...m,...mi,...mj->...ij", w, a, a)
+    # divided by its largest entry: the invariants are quartic in the coordinates, and overflowed
+    # (float32 above ~1e9, float64 above ~1e77) or underflowed where the fit itself is fine
+    big = jnp.max(jnp.abs(c), axis=(-2, -1), keepdims=True)
+    c = c / jnp.where(big > 0, big, 1.0)
     tr = jnp.trace(c, axis1=-2, axis2=-1)
     c2 = 0.5 * (tr * tr - jnp.sum(c * c, axis=(-2, -1)))
     eps = jnp.finfo(a.dtype).eps

@@ -1,0 +1,158 @@
+"""Hostile files and options for `python -m jaxquat align` and `jaxquat.io` (issue #10, items 7 and
+10): encodings, binary data, NUL bytes, devices and pipes, overflowing values, bad options, empty
+association; a hypothesis strategy of hostile file contents with the precise parser as oracle."""
+
+import os
+import re
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from jaxquat.__main__ import main
+from jaxquat._trajectory_io import (TrajectoryFileError, _parse_precise, associate, read_trajectory)
+
+GOOD = "0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n2 0 1 0 0 0 0 1\n3 0 0 1 0 0 0 1\n"
+
+
+def _bad_cases():
+    return {
+        "latin1": (("# mesur\xe9 \xe0 Paris\n" + GOOD).encode("latin-1"), r"latin1:1: not UTF-8 text: byte 0xe9 at column 8"),
+        "utf16": (GOOD.encode("utf-16"), r"utf16:1: UTF-16 text \(byte-order mark\)"),
+        "utf16le": (GOOD.encode("utf-16-le"), r"utf16le:1: NUL byte at column 2"),
+        "binary": (bytes(range(256)) * 8, r"binary:1: NUL byte at column 1"),
+        "nul": ((GOOD + "4 0 0\x000 0 0 0 1\n").encode(), r"nul:5: NUL byte at column 6"),
+        "inf": ((GOOD + "4 inf 0 0 0 0 0 1\n").encode(), r"inf:5: non-finite value"),
+        "overflow": ((GOOD + "4 1e400 0 0 0 0 0 1\n").encode(), r"overflow:5: non-finite value"),
+        "huge": ((GOOD + "4 3e200 0 0 0 0 0 1\n").encode(), r"huge:5: position beyond ±1e\+100"),
+        "long": ((GOOD + "4 " + "7x" * 5000 + "\n").encode(), r"long:5: not a number: '7x7x.{34}'\.\.\.$"),
+    }
+
+
+@pytest.mark.parametrize("name", list(_bad_cases()))
+def test_hostile_files_report_file_line_and_reason(tmp_path, capsys, name):
+    # Regression: a non-UTF-8 file gave a bare codec error; NUL bytes were echoed; a position of
+    # 3e200 gave an infinite RMSE and a leaked RuntimeWarning.
+    content, message = _bad_cases()[name]
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(TrajectoryFileError, match=message):
+        read_trajectory(path)
+    good = tmp_path / "good.txt"
+    good.write_text(GOOD)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning may leak
+        assert main(["align", str(path), str(good)]) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and str(path) in err
+    assert "\x00" not in err and len(err) < 300
+
+
+def test_utf8_comments_and_byte_order_mark_are_fine(tmp_path):
+    path = tmp_path / "ok.txt"
+    path.write_bytes(("\ufeff# mesuré à Paris\n" + GOOD).encode())
+    t, p, q = read_trajectory(path)
+    np.testing.assert_array_equal(t, [0, 1, 2, 3])
+    np.testing.assert_array_equal(q, np.tile([1.0, 0, 0, 0], (4, 1)))
+
+
+def test_devices_pipes_and_directories_are_refused(tmp_path):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)  # opening it would block until a writer came: it must not be opened
+    for path, kind in [("/dev/zero", "a device"), (fifo, "a pipe"), (tmp_path, "a directory")]:
+        with pytest.raises(TrajectoryFileError, match=rf"cannot read: not a regular file \({kind}\)"):
+            read_trajectory(path)
+    out = subprocess.run([sys.executable, "-m", "jaxquat", "align", "/dev/zero", "/dev/zero"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "not a regular file" in out.stderr and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("option", [["--max-diff", "nan"], ["--max-diff", "-0.5"], ["--offset", "nan"],
+                                    ["--offset", "inf"]])
+def test_bad_matching_options_are_rejected(tmp_path, capsys, option):
+    # Regression: --max-diff nan switched matching off (298 of 300 poses "matched" far beyond 0.01 s).
+    path = tmp_path / "a.txt"
+    path.write_text(GOOD)
+    assert main(["align", str(path), str(path), *option]) == 2
+    assert re.search(r"(max_diff|offset) \(--(max-diff|offset)\) must be", capsys.readouterr().err)
+
+
+def test_associate_edge_cases_against_a_brute_force_oracle():
+    # Regression: an empty side raised (np.clip with bounds (1, -1)).
+    none = np.zeros(0)
+    for a, b in [(none, np.arange(3.0)), (np.arange(3.0), none), (none, none)]:
+        i, j = associate(a, b)
+        assert i.shape == j.shape == (0,) and i.dtype.kind == "i"
+    rng = np.random.default_rng(0)
+    for trial in range(30):
+        first = np.sort(rng.uniform(0, 1, rng.integers(1, 12)))
+        second = np.sort(rng.uniform(0, 1, rng.integers(1, 12)))
+        i, j = associate(first, second, max_diff=0.05)
+        # oracle: the greedy rule written plainly, nearest `second` per `first`, closest pairs first
+        near = [int(np.argmin(np.abs(second - f))) for f in first]
+        pairs, used = [], set()
+        for k in sorted(range(len(first)), key=lambda k: (abs(second[near[k]] - first[k]), k)):
+            if abs(second[near[k]] - first[k]) <= 0.05 and near[k] not in used:
+                used.add(near[k])
+                pairs.append((k, near[k]))
+        assert sorted(pairs) == list(zip(i.tolist(), j.tolist())), trial
+    with pytest.raises(ValueError, match="max_diff"):
+        associate(first, second, max_diff=float("nan"))
+
+
+def test_a_million_line_file_reads_near_loadtxt_speed(tmp_path):
+    """≤ 2× numpy.loadtxt's time (measured in the same process, best of 2 interleaved) on a
+    10⁵-line file here, to keep the suite fast; README reports the 10⁶-line measurement."""
+    import time
+
+    n = 100_000
+    rng = np.random.default_rng(1)
+    rows = np.column_stack([1.3e9 + 0.01 * np.arange(n), rng.normal(size=(n, 7))])
+    path = tmp_path / "big.txt"
+    np.savetxt(path, rows, fmt=["%.6f"] + ["%.4f"] * 7)
+    ours, ref = [], []
+    for _ in range(2):
+        start = time.perf_counter()
+        np.loadtxt(path)
+        ref.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        t, p, q = read_trajectory(path)
+        ours.append(time.perf_counter() - start)
+    assert min(ours) < 2.0 * min(ref) + 0.05, (ours, ref)
+    np.testing.assert_allclose(p, np.round(rows[:, 1:4], 4))
+    assert t.shape == (n,) and q.shape == (n, 4)
+
+
+# --- hypothesis: hostile file contents, the precise line parser as the oracle -------------------
+_LINES = st.one_of(
+    st.just("0 1 2 3 0 0 0 1"), st.just("# comment"), st.just(""), st.just("   "),
+    st.lists(st.sampled_from(["1", "-2.5", "1e3", "nan", "inf", "1e400", "x", "0", "1_0", "+4"]),
+             min_size=0, max_size=10).map(" ".join),
+    st.text(st.characters(codec="utf-8", exclude_characters="\n\x00"), max_size=20),  # NUL: its own test
+)
+
+
+@settings(max_examples=60)
+@given(st.lists(_LINES, min_size=0, max_size=8), st.integers(0, 1000))
+def test_property_reader_agrees_with_the_precise_parser_or_names_the_line(tmp_path_factory, lines, stamp):
+    path = tmp_path_factory.mktemp("h") / "f.txt"
+    good = [f"{stamp + k} {k} 0 0 0 0 0 1" for k in range(3)]
+    text = "\n".join(good + lines) + "\n"
+    path.write_bytes(text.encode("utf-8"))
+    try:
+        oracle = _parse_precise(path, text, "tum")
+    except TrajectoryFileError as e:
+        expected = str(e)
+        with pytest.raises(TrajectoryFileError) as info:
+            read_trajectory(path)
+        assert str(info.value) == expected  # the same file, line and reason
+        assert re.match(rf"{re.escape(str(path))}:\d+: ", expected)
+        return
+    t, p, q = read_trajectory(path)
+    order = np.argsort(oracle[:, 0], kind="stable")
+    np.testing.assert_array_equal(t, oracle[order, 0])
+    np.testing.assert_array_equal(p, oracle[order, 1:4])
+    assert np.all(np.isfinite(q))

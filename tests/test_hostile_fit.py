@@ -1,0 +1,450 @@
+"""Hostile input to the fits, the mean and interpolation (issue #10, items 4-7 and 9): a regression
+test per item, and hypothesis strategies of hostile data with property oracles (padded == dropped,
+scale equivariance, NaN ⇒ converged False). Iterative solvers are costly to compile, so each one
+is tested in two programs: one jitted batch of every hostile case, and the zero-point problem."""
+
+import numpy as np
+import jax
+import jax.numpy as jnp
+import pytest
+from hypothesis import given, settings, strategies as st
+from jax.test_util import check_grads
+from scipy.spatial.transform import Rotation
+
+import jaxquat as jq
+from helpers import assert_close, assert_quat_close, from_scipy, random_quats
+
+ITERATIVE = ["levenberg-marquardt", "gauss-newton", "dogleg", "bfgs",
+             "jaxopt-gauss-newton", "jaxopt-levenberg-marquardt", "jaxopt-lbfgs"]
+HALF = [jnp.float16, jnp.bfloat16]
+RNG = np.random.default_rng(10)
+SRC = RNG.normal(size=(12, 3))
+Q_TRUE = random_quats(RNG, 1)[0]
+TGT = Rotation.from_quat(Q_TRUE[[1, 2, 3, 0]]).apply(SRC) + [0.3, -0.2, 0.1] + 0.01 * RNG.normal(size=(12, 3))
+
+
+def _finite(x):
+    return bool(np.all(np.isfinite(np.asarray(x, np.float64))))
+
+
+# --- item 4: scale-free eigen-gradients ------------------------------------------------------
+SCALES = {jnp.dtype("float32"): [1e-6, 1e-3, 1.0, 1e3, 1e6], jnp.dtype("float64"): [1e-12, 1e-6, 1.0, 1e6, 1e12]}
+
+
+def _scaled_jacobians(fn, x, dtype):
+    """`s · J(s x)` for every scale s (one compiled program), and the float64 truth `J(x)`."""
+    jac = jax.jit(jax.jacobian(fn))
+    with jax.enable_x64(True):
+        truth = np.asarray(jax.jacobian(fn)(jnp.asarray(x)))
+    return truth, [s * np.asarray(jac(jnp.asarray(s * x, dtype)), np.float64) for s in SCALES[dtype]]
+
+
+@pytest.mark.parametrize("name", ["fit.rotation", "fit.pose", "mean weights", "mean quaternions", "from_9d"])
+def test_eigen_gradients_are_scale_equivariant(dtype, name):
+    # Regression: the top-eigenpair derivative tested its gap against max(|λ|, 1), so gradients of
+    # fits, mean and from_9d were exactly 0 for coordinates ≤ 1e-5 (float32) or ≤ 1e-10 (float64).
+    # Each function is invariant to a positive scale s of its argument, so ∂f(s x) = ∂f(x) / s.
+    qs = np.asarray(jq.multiply(jnp.asarray(random_quats(RNG, 6) * [1, 0.3, 0.3, 0.3]), jnp.asarray(Q_TRUE)))
+    w = RNG.random(6) + 0.2
+    fns = {
+        "fit.rotation": (lambda t: jq.fit.rotation(jnp.asarray(SRC, t.dtype), t).quaternion, TGT),
+        "fit.pose": (lambda t: jq.fit.pose(jnp.asarray(SRC, t.dtype) * t[0, 0] / TGT[0, 0], t).quaternion, TGT),
+        "mean weights": (lambda v: jq.mean(jnp.asarray(qs, v.dtype), v), w),
+        "mean quaternions": (lambda q: jq.mean(q, jnp.asarray(w, q.dtype)), qs),
+        "from_9d": (jq.from_9d, np.asarray(jq.to_matrix(jnp.asarray(Q_TRUE))).reshape(9) + 0.1 * RNG.normal(size=9)),
+    }
+    fn, x = fns[name]
+    truth, scaled = _scaled_jacobians(fn, x, dtype)
+    assert np.max(np.abs(truth)) > 1e-3  # a real derivative, not the old exact zero
+    for s, got in zip(SCALES[dtype], scaled):
+        rel = np.max(np.abs(got - truth)) / np.max(np.abs(truth))
+        assert rel < (5e-5 if dtype == jnp.float32 else 1e-9), (name, s, rel)
+
+
+def test_fit_gradient_at_tiny_scale_matches_finite_differences(x64):
+    # the data live at 1e-12 inside; the derivative is taken in unit-size coordinates so that
+    # one tolerance fits first and second derivatives
+    for s in (1e-12, 1e12):
+        f = lambda t, s=s: jq.fit.pose(s * jnp.asarray(SRC), s * t, scale=True).quaternion  # noqa: E731
+        check_grads(f, (jnp.asarray(TGT),), order=2, modes=("fwd", "rev"), eps=1e-6, atol=1e-6, rtol=1e-6)
+
+
+def test_degenerate_flag_is_scale_free(dtype):
+    line = np.outer(np.linspace(-1, 1, 10), [0.3, 0.5, -0.2])
+    fit = jax.jit(lambda a, b: (jq.fit.pose(a, b).degenerate, jq.fit.rotation(a, b).degenerate))
+    for s in SCALES[dtype]:
+        good = fit(jnp.asarray(s * SRC, dtype), jnp.asarray(s * TGT, dtype))
+        bad = fit(jnp.asarray(s * line, dtype), jnp.asarray(s * line, dtype))
+        assert not any(bool(x) for x in good), s
+        assert bool(bad[0]), s  # a line: the rotation about it is undetermined at any scale
+
+
+# --- item 5: fit options and data -------------------------------------------------------------
+def test_init_with_the_closed_form_is_an_error():
+    # Regression: fit.pose(src, tgt, init=identity) returned init itself (0.7 rad off), converged=True.
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.pose: `init` is the start of an iterative solver"):
+        jq.fit.pose(SRC, TGT, init=jq.identity())
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.rotation: `init`"):
+        jq.fit.rotation(SRC, TGT, init=jq.identity())
+
+
+def test_non_unit_init_is_normalised_and_wrong_init_shapes_are_named(x64):
+    # Regression: iterative fits started from 2·q returned a quaternion of norm 2.
+    lm = jax.jit(lambda s, t, i: jq.fit.pose(s, t, solver="levenberg-marquardt", init=i).quaternion)
+    closed = jq.fit.pose(SRC, TGT).quaternion
+    out = lm(jnp.asarray(SRC), jnp.asarray(TGT), 2.0 * jq.from_axis_angle(jnp.array([1.0, 0.0, 0.0]), 0.3))
+    assert_close(jq.norm(out), 1.0, 1e-12)
+    assert_quat_close(out, closed, 1e-9)
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.pose: `init` must have shape \(\.\.\., 4\), got shape \(3,\)"):
+        jq.fit.pose(SRC, TGT, solver="levenberg-marquardt", init=jnp.ones(3))
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.rotation: .*`init` batch shape \(5,\)"):
+        jq.fit.rotation(np.stack([SRC, SRC]), np.stack([TGT, TGT]), solver="gauss-newton", init=jnp.ones((5, 4)))
+
+
+def test_invalid_options_raise_when_concrete():
+    for kwargs, message in [
+        (dict(weights=-np.ones(12)), r"`weights` must be non-negative, got -1\.0"),
+        (dict(loss="cauchy", loss_scale=0.0), r"`loss_scale` must be > 0"),
+        (dict(loss="cauchy", loss_scale=float("nan")), r"`loss_scale` must be > 0 \(and not NaN\), got nan"),
+        (dict(loss="huber", irls_steps=-1), r"`irls_steps` must be an int >= 0, got -1"),
+    ]:
+        with pytest.raises(ValueError, match=rf"jaxquat\.fit\.pose: {message}"):
+            jq.fit.pose(SRC, TGT, **kwargs)
+
+
+def test_invalid_values_under_jit_are_nan_and_unconverged():
+    fit = jax.jit(lambda w, c: jq.fit.pose(SRC, TGT, w, loss="cauchy", loss_scale=c, covariance=True))
+    ok = np.ones(12)
+    for w, c in [(ok * np.r_[1.0, -1.0, [1.0] * 10], 1.0), (ok, -1.0), (ok, float("nan")), (ok, 0.0)]:
+        res = fit(jnp.asarray(w, jnp.float32), jnp.asarray(c, jnp.float32))
+        assert not bool(res.converged)
+        for x in (res.quaternion, res.translation, res.scale, res.rms, res.covariance):
+            assert np.all(np.isnan(np.asarray(x)))
+    assert bool(fit(jnp.asarray(ok, jnp.float32), jnp.asarray(1.0, jnp.float32)).converged)
+
+
+def _hostile_batch(dtype):
+    """One batch of every hostile case for an iterative solver, (5, 16) points:
+    0 NaN/inf padding (zero weight), 1 finite padding (zero weight), 2 no weight at all,
+    3 a NaN in a weighted point, 4 a negative weight (traced: cannot raise)."""
+    pad = np.array([[np.nan, 1.0, 2.0], [np.inf, -np.inf, 0.0], [np.nan] * 3, [1e30, 0.0, np.nan]])
+    src = np.stack([np.concatenate([SRC, pad])] * 5)
+    tgt = np.stack([np.concatenate([TGT, pad[::-1]])] * 5)
+    src[1, 12:], tgt[1, 12:] = RNG.normal(size=(4, 3)), RNG.normal(size=(4, 3))
+    src[2], tgt[2] = np.concatenate([SRC, RNG.normal(size=(4, 3))]), np.concatenate([TGT, RNG.normal(size=(4, 3))])
+    src[3:, 12:], tgt[3:, 12:] = src[1, 12:], tgt[1, 12:]
+    w = np.stack([np.r_[np.ones(12), np.zeros(4)]] * 5)
+    w[2] = 0.0
+    src[3, 5, 1] = np.nan
+    w[4, 3] = -1.0
+    return (jnp.asarray(x, dtype) for x in (src, tgt, w))
+
+
+def _check_hostile(res, dropped, tol):
+    q = np.asarray(res.quaternion, np.float64)
+    assert_quat_close(q[0], q[1], tol)  # NaN padding is ignored exactly as finite padding is
+    assert_quat_close(q[0], dropped.quaternion, 10 * tol)  # ... and as if the rows were dropped
+    assert_close(res.translation[0], dropped.translation, 100 * tol)
+    assert_close(res.rms[0], dropped.rms, 100 * tol)
+    assert np.all(np.asarray(res.converged)[[0, 1]])
+    assert bool(res.degenerate[2]) and _finite(res.quaternion[2]) and _finite(res.translation[2])
+    for k in (3, 4):  # NaN data, a negative weight: NaN, and never converged=True beside it
+        assert not bool(res.converged[k])
+        assert np.all(np.isnan(q[k])), k
+
+
+def test_closed_form_and_robust_fits_on_hostile_batches(dtype):
+    src, tgt, w = _hostile_batch(dtype)
+    dropped = jq.fit.pose(jnp.asarray(SRC, dtype), jnp.asarray(TGT, dtype))
+    tol = 2e-6 if dtype == jnp.float32 else 1e-13
+    _check_hostile(jax.jit(jq.fit.pose)(src, tgt, w), dropped, tol)
+    res = jax.jit(lambda a, b, v: jq.fit.pose(a, b, v, covariance=True, residuals=True))(src, tgt, w)
+    _check_hostile(res, dropped, tol)
+    assert np.all(np.isnan(np.asarray(res.residuals[0, 12:])))  # reported as given, never made up
+    robust = jax.jit(lambda a, b, v: jq.fit.pose(a, b, v, loss="cauchy", loss_scale=0.1))(src, tgt, w)
+    _check_hostile(robust, jq.fit.pose(jnp.asarray(SRC, dtype), jnp.asarray(TGT, dtype), loss="cauchy", loss_scale=0.1),
+                   tol)
+
+
+@pytest.mark.parametrize("solver", ITERATIVE)
+def test_iterative_solver_on_hostile_batch_and_zero_points(x64, solver):
+    # Regressions: NaN-padded rows made the whole fit NaN with converged=True; zero points raised
+    # ZeroDivisionError; jaxopt's Gauss-Newton reported converged=True on an all-NaN answer.
+    src, tgt, w = _hostile_batch(jnp.float64)
+    res = jax.jit(lambda a, b, v: jq.fit.pose(a, b, v, solver=solver))(src, tgt, w)
+    dropped = jq.fit.pose(jnp.asarray(SRC), jnp.asarray(TGT))
+    _check_hostile(res, dropped, 1e-9 if solver not in ("bfgs", "jaxopt-lbfgs") else 2e-8)
+    empty = jq.fit.rotation(jnp.zeros((0, 3)), jnp.zeros((0, 3)), solver=solver)
+    assert bool(empty.degenerate) and _finite(empty.quaternion)
+
+
+def test_zero_points_and_covariance():
+    # Regressions: fit.rotation on (0, 3) points raised IndexError; covariance=True raised
+    # ZeroDivisionError.
+    for fit in (jq.fit.rotation, jq.fit.pose):
+        res = fit(jnp.zeros((0, 3)), jnp.zeros((0, 3)), covariance=True, residuals=True)
+        assert bool(res.degenerate) and _finite(res.quaternion) and _finite(res.rms)
+        assert np.all(np.isnan(np.asarray(res.covariance))) and res.residuals.shape == (0, 3)
+    batch = jq.fit.pose(jnp.zeros((3, 0, 3)), jnp.zeros((3, 0, 3)))
+    assert batch.quaternion.shape == (3, 4) and np.all(np.asarray(batch.degenerate))
+
+
+def test_covariance_is_symmetric_psd_or_nan_where_degenerate(x64):
+    # Regression: `inv(JᵀJ)` of a nearly singular normal matrix gave negative variances.
+    line = np.outer(np.linspace(-1, 1, 12), [0.3, 0.5, -0.2])
+    near = line + 1e-9 * RNG.normal(size=line.shape)  # nearly, not exactly, degenerate
+    src = np.stack([SRC, line, near])
+    tgt = np.stack([TGT, line + 1.0, near + 1.0])
+    for fit in (jq.fit.rotation, jq.fit.pose):
+        res = fit(src, tgt, covariance=True)
+        cov, degenerate = np.asarray(res.covariance), np.asarray(res.degenerate)
+        assert degenerate[1]
+        for c, d in zip(cov, degenerate):
+            if d:
+                assert np.all(np.isnan(c))
+                continue
+            assert np.array_equal(c, c.T)
+            eig = np.linalg.eigvalsh(c)
+            assert np.min(eig) >= -1e-12 * np.max(np.abs(eig)), eig
+
+
+@pytest.mark.parametrize("half", HALF)
+def test_half_precision_fits_compute_in_float32(half):
+    # Regression: float16 coordinates ~300 overflowed to NaN with converged=True, and every
+    # half-precision fit reported degenerate=True.
+    src, tgt = 300 * SRC, 300 * TGT
+    ref = jq.fit.pose(jnp.asarray(src, jnp.float32), jnp.asarray(tgt, jnp.float32), scale=True)
+    for solver in ("closed", "levenberg-marquardt"):
+        res = jq.fit.pose(jnp.asarray(src, half), jnp.asarray(tgt, half), scale=True, solver=solver, covariance=True)
+        assert res.quaternion.dtype == half and res.covariance.dtype == half
+        assert bool(res.converged) and not bool(res.degenerate)
+        assert _finite(res.quaternion) and _finite(res.rms)
+        assert float(jq.angle_between(res.quaternion.astype(jnp.float32), ref.quaternion)) < 2e-2
+    robust = jq.fit.rotation(jnp.asarray(src, half), jnp.asarray(tgt, half), loss="huber", loss_scale=3.0)
+    assert robust.quaternion.dtype == half and not bool(robust.degenerate) and _finite(robust.quaternion)
+
+
+# --- item 7: empty and degenerate reductions -------------------------------------------------
+def test_mean_of_nothing_is_nan():
+    # Regression: the mean of an empty set (or of all-zero weights) was the identity.
+    assert np.all(np.isnan(np.asarray(jq.mean(jnp.zeros((0, 4))))))
+    assert np.all(np.isnan(np.asarray(jq.mean(jnp.asarray(random_quats(RNG, 5)), jnp.zeros(5)))))
+    batch = jq.mean(jnp.asarray(random_quats(RNG, 6).reshape(2, 3, 4)), jnp.asarray([[1.0, 0, 0], [0, 0, 0]]))
+    assert _finite(batch[0]) and np.all(np.isnan(np.asarray(batch[1])))
+    with pytest.raises(ValueError, match=r"jaxquat\.mean: `weights` must be non-negative"):
+        jq.mean(jnp.asarray(random_quats(RNG, 3)), jnp.asarray([1.0, -1.0, 1.0]))
+    assert np.all(np.isnan(np.asarray(jax.jit(jq.mean)(jnp.asarray(random_quats(RNG, 3)), jnp.asarray([1.0, -1.0, 1.0])))))
+
+
+def test_mean_is_scale_invariant_over_the_whole_float32_range():
+    qs = random_quats(RNG, 7)
+    ref = from_scipy(Rotation.from_quat(qs[:, [1, 2, 3, 0]]).mean())
+    scales = np.array([1e-37, 1e-30, 1e-19, 1.0, 1e19, 1e30, 1e37])
+    out = jax.jit(jq.mean)(jnp.asarray(qs * scales[:, None], jnp.float32))  # each key its own scale
+    assert_quat_close(out, ref, 1e-5)
+
+
+# --- item 6: interpolation --------------------------------------------------------------------
+KT = np.array([0.0, 1.0, 2.5, 3.0])
+KQ = np.asarray(jq.multiply(jq.from_axis_angle(jnp.array([0.2, 1.0, -0.4]), jnp.asarray([0.0, 0.8, 1.5, 2.4])),
+                            jnp.asarray(Q_TRUE)))
+QUERY = np.array([0.3, 1.7, 2.9])
+
+
+@pytest.mark.parametrize("times", [[0.0, 2.5, 1.0, 3.0], [0.0, 1.0, 1.0, 3.0], [0.0, np.nan, 2.5, 3.0]])
+def test_unsorted_key_times_raise_when_concrete_and_are_nan_under_jit(times):
+    # Regression: interpolate(unsorted times, ...) returned wrong angles without an error.
+    times = np.asarray(times)
+    for method in ("slerp", "squad", "spline"):
+        with pytest.raises(ValueError, match=r"jaxquat\.interpolate: `times` must be strictly increasing"):
+            jq.interpolate(times, KQ, QUERY, method=method)
+        traced = jax.jit(lambda t, m=method: jq.interpolate(t, KQ, QUERY, method=m))(times)
+        assert np.all(np.isnan(np.asarray(traced)))
+    for fn in (jq.angular_velocity, jq.angular_acceleration):
+        with pytest.raises(ValueError, match=rf"jaxquat\.{fn.__name__}: `times` must be strictly increasing"):
+            fn(times, KQ, QUERY)
+        assert np.all(np.isnan(np.asarray(jax.jit(lambda t, f=fn: f(t, KQ, QUERY))(times))))
+
+
+def test_spline_with_two_keys_and_in_half_precision():
+    # Regression: method="spline" raised IndexError for K = 2 (documented as supported). With two
+    # keys the natural cubic spline is the straight line: the normalised lerp of the keys.
+    a, b = KQ[0], KQ[1]
+    u = np.array([0.0, 0.25, 0.5, 1.0])
+    lerp = (1 - u)[:, None] * a + u[:, None] * b
+    out = jq.interpolate(jnp.asarray([0.0, 2.0]), jnp.asarray(KQ[:2]), jnp.asarray(2 * u), method="spline")
+    assert_quat_close(out, lerp / np.linalg.norm(lerp, axis=1, keepdims=True), 1e-6)
+    ref = np.asarray(jq.interpolate(jnp.asarray(KT), jnp.asarray(KQ), jnp.asarray(QUERY), method="spline"))
+    for half in HALF:
+        out = jq.interpolate(jnp.asarray(KT, half), jnp.asarray(KQ, half), jnp.asarray(QUERY, half), method="spline")
+        assert out.dtype == half
+        assert_quat_close(np.asarray(out, np.float32), ref, 3e-2)
+
+
+def test_squad_and_spline_of_non_unit_keys_equal_those_of_the_unit_keys():
+    scaled = KQ * np.array([1e-3, 2.0, 0.5, 1e3])[:, None]
+    for method in ("squad", "spline", "slerp"):
+        a = jq.interpolate(KT, jnp.asarray(scaled, jnp.float32), QUERY, method=method)
+        b = jq.interpolate(KT, jnp.asarray(KQ, jnp.float32), QUERY, method=method)
+        assert_quat_close(a, b, 2e-6)
+
+
+@pytest.mark.parametrize("bad", [np.nan, 0.0])
+def test_a_nan_or_zero_key_gives_nan_where_it_is_used(bad):
+    keys = KQ.copy()
+    keys[2] = bad
+    q = np.array([0.5, 1.7, 2.7])  # segments 0 (keys 0, 1), 1 (keys 1, 2), 2 (keys 2, 3)
+    slerp = np.asarray(jq.interpolate(KT, keys, q))
+    assert _finite(slerp[0]) and np.all(np.isnan(slerp[1:]))
+    for method in ("squad", "spline"):
+        out = np.asarray(jq.interpolate(KT, keys, q, method=method))
+        assert np.all(np.isnan(out[1:])), method
+
+
+def test_trajectory_fit_unsorted_keys_and_shape_errors():
+    # Regressions: fit.trajectory reported converged=True on unsorted key times; zero
+    # observations raised IndexError; a length mismatch named fit.rotation and internal shapes.
+    times = np.linspace(0.0, 3.0, 20)
+    src = RNG.normal(size=(20, 3))
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.trajectory: `key_times` must be strictly increasing"):
+        jq.fit.trajectory(np.array([0.0, 2.0, 1.0]), times, src, src)
+    res = jax.jit(jq.fit.trajectory)(jnp.asarray([0.0, 2.0, 1.0]), times, src, src)
+    assert not bool(res.converged) and np.all(np.isnan(np.asarray(res.keys)))
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.trajectory: `times` must have shape \(N,\) with N >= 1 observations, got shape \(0,\)"):
+        jq.fit.trajectory(np.array([0.0, 1.0]), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.trajectory: `target` must have shape \(20, 3\) to match `times` \(20,\), got shape \(19, 3\)"):
+        jq.fit.trajectory(np.array([0.0, 3.0]), times, src, src[:-1])
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.trajectory: `init` must have shape \(2, 4\)"):
+        jq.fit.trajectory(np.array([0.0, 3.0]), times, src, src, init=np.ones((3, 4)))
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.trajectory: `weights` must be non-negative"):
+        jq.fit.trajectory(np.array([0.0, 3.0]), times, src, src, -np.ones(20))
+
+
+# --- hypothesis: hostile data with property oracles -----------------------------------------
+DTYPES = ["float32", "float64", "float16", "bfloat16"]
+
+
+@st.composite
+def hostile_fits(draw):
+    """A fit problem at a random scale, with zero-weight padding rows of NaN/inf/garbage."""
+    dtype = draw(st.sampled_from(DTYPES))
+    lo, hi = {"float32": (-6, 6), "float64": (-12, 12), "float16": (-1, 2), "bfloat16": (-1, 2)}[dtype]
+    exponent = draw(st.integers(lo, hi))
+    fill = draw(st.sampled_from([np.nan, np.inf, -np.inf, 1e30, 0.0]))
+    rows = draw(st.lists(st.integers(0, 11), min_size=4, max_size=4))  # where the padding goes
+    return dtype, 10.0**exponent, fill, rows
+
+
+def _pad(x, rows, fill):
+    out = np.array(x, np.float64)
+    out[rows] = fill
+    return out
+
+
+_FITS = {}
+
+
+def _fit_fn(kind, dtype):
+    key = (kind, dtype)
+    if key not in _FITS:
+        _FITS[key] = jax.jit(lambda a, b, w: getattr(jq.fit, kind)(a, b, w))
+    return _FITS[key]
+
+
+@settings(max_examples=20)
+@given(hostile_fits(), st.sampled_from(["rotation", "pose"]))
+def test_property_padded_equals_dropped_at_any_scale(case, kind):
+    dtype, s, fill, rows = case
+    with jax.enable_x64(dtype == "float64"):
+        keep = np.setdiff1d(np.arange(12), rows)
+        w = np.ones(12)
+        w[rows] = 0.0
+        src, tgt = s * SRC, s * (TGT if kind == "pose" else TGT - [0.3, -0.2, 0.1])
+        padded = _fit_fn(kind, dtype)(*(jnp.asarray(x, dtype) for x in (_pad(src, rows, fill), _pad(tgt, rows, fill), w)))
+        dropped = getattr(jq.fit, kind)(jnp.asarray(src[keep], dtype), jnp.asarray(tgt[keep], dtype))
+        unscaled = getattr(jq.fit, kind)(jnp.asarray(SRC[keep], dtype), jnp.asarray((tgt / s)[keep], dtype))
+        assert padded.quaternion.dtype == dtype
+        tol = {"float32": 1e-5, "float64": 1e-11, "float16": 1e-2, "bfloat16": 1e-2}[dtype]
+        assert bool(padded.converged) and not bool(padded.degenerate)
+        assert_quat_close(np.asarray(padded.quaternion, np.float64), np.asarray(dropped.quaternion, np.float64), tol)
+        assert_quat_close(np.asarray(padded.quaternion, np.float64), np.asarray(unscaled.quaternion, np.float64),
+                          20 * tol)  # scale equivariance: the rotation does not depend on units
+        assert_close(np.asarray(padded.rms, np.float64) / s, np.asarray(unscaled.rms, np.float64), 0.0, 200 * tol)
+
+
+@settings(max_examples=15)
+@given(st.sampled_from(DTYPES), st.integers(0, 11), st.sampled_from([np.nan, np.inf]))
+def test_property_nan_data_is_never_converged(dtype, row, fill):
+    with jax.enable_x64(dtype == "float64"):
+        src = _pad(SRC, [row], fill)
+        res = _fit_fn("pose", dtype)(jnp.asarray(src, dtype), jnp.asarray(TGT, dtype), jnp.ones(12, dtype))
+        if not _finite(res.quaternion) or not _finite(res.rms):
+            assert not bool(res.converged)
+        assert not bool(res.converged) or _finite(res.quaternion)
+
+
+@settings(max_examples=20)
+@given(st.sampled_from(["float32", "float64", "float16"]), st.lists(st.floats(-40, 40), min_size=5, max_size=5),
+       st.lists(st.integers(0, 4), min_size=2, max_size=2), st.sampled_from([np.nan, np.inf, 0.0]))
+def test_property_mean_padded_equals_dropped_and_is_scale_invariant(dtype, exponents, rows, fill):
+    with jax.enable_x64(dtype == "float64"):
+        qs = np.asarray(jq.multiply(jq.from_axis_angle(jnp.asarray(RNG.normal(size=(5, 3))), 0.4), jnp.asarray(Q_TRUE)))
+        info = jnp.finfo(dtype)
+        lo, hi = np.log10(float(info.tiny)) + 2, np.log10(float(info.max)) - 2
+        scale = 10.0 ** np.clip(np.asarray(exponents), lo, hi)
+        w = np.ones(5)
+        w[rows] = 0.0
+        padded = _pad(qs * scale[:, None], rows, fill)
+        keep = np.setdiff1d(np.arange(5), rows)
+        out = jq.mean(jnp.asarray(padded, dtype), jnp.asarray(w, dtype))
+        ref = from_scipy(Rotation.from_quat(qs[keep][:, [1, 2, 3, 0]]).mean())
+        assert out.dtype == dtype
+        assert_quat_close(np.asarray(out, np.float64), ref, 2e-2 if dtype == "float16" else 1e-5)
+
+
+@settings(max_examples=20)
+@given(st.lists(st.floats(0.05, 2.0), min_size=4, max_size=4), st.permutations(range(4)),
+       st.sampled_from(["slerp", "squad", "spline"]))
+def test_property_interpolation_is_nan_or_raises_for_unsorted_times(gaps, order, method):
+    times = np.cumsum(gaps)[list(order)]
+    run = jax.jit(lambda t: (jq.interpolate(t, KQ, QUERY, method=method),
+                             jq.angular_velocity(t, KQ, QUERY, method=method)))
+    out, omega = run(jnp.asarray(times, jnp.float32))
+    if list(order) == sorted(order):
+        assert _finite(out) and _finite(omega)
+        assert_quat_close(out, jq.interpolate(times, KQ, QUERY, method=method), 1e-6)
+    else:
+        assert np.all(np.isnan(np.asarray(out))) and np.all(np.isnan(np.asarray(omega)))
+        with pytest.raises(ValueError, match="strictly increasing"):
+            jq.interpolate(times, KQ, QUERY, method=method)
+
+
+@settings(max_examples=8)
+@given(st.sampled_from(["float32", "float16"]), st.lists(st.integers(0, 29), min_size=3, max_size=3),
+       st.sampled_from([np.nan, np.inf]), st.booleans())
+def test_property_trajectory_ignores_padding_and_unsorted_keys_are_nan(dtype, rows, fill, shuffle_keys):
+    times = np.linspace(0.0, 2.0, 30)
+    key_times = np.array([0.0, 1.0, 2.0])
+    src = RNG.normal(size=(30, 3))
+    truth = jq.interpolate(key_times, KQ[:3], times)
+    tgt = np.asarray(jq.rotate(truth, jnp.asarray(src, jnp.float32)), np.float64)
+    w = np.ones(30)
+    w[rows] = 0.0
+    kt = key_times[[0, 2, 1]] if shuffle_keys else key_times
+    args = [jnp.asarray(x, dtype) for x in (kt, _pad(times, rows, fill), _pad(src, rows, fill), _pad(tgt, rows, fill), w)]
+    res = _trajectory(dtype)(*args)
+    if shuffle_keys:
+        assert not bool(res.converged) and np.all(np.isnan(np.asarray(res.keys, np.float32)))
+        return
+    assert res.keys.dtype == dtype and bool(res.converged)
+    assert float(jnp.max(jq.angle_between(res.keys.astype(jnp.float32), jnp.asarray(KQ[:3], jnp.float32)))) < (
+        1e-3 if dtype == "float32" else 3e-2)
+
+
+_TRAJ = {}
+
+
+def _trajectory(dtype):
+    if dtype not in _TRAJ:
+        _TRAJ[dtype] = jax.jit(jq.fit.trajectory)
+    return _TRAJ[dtype]
