@@ -126,12 +126,19 @@ def interpolate(
       and angular acceleration are continuous. (SciPy's `RotationSpline` splines rotation
       vectors instead; on dense data both agree closely, see the README.)
 
-    Keyframes are first made sign-consistent (each on the hemisphere of its predecessor), so
-    `q` and `−q` keys give the same curve. `u = (query − tᵢ)/(tᵢ₊₁ − tᵢ)` within segment i.
+    Keyframes are first normalised and made sign-consistent (each on the hemisphere of its
+    predecessor), so `c·q` (c > 0) and `−q` keys give the same curve as `q`.
+    `u = (query − tᵢ)/(tᵢ₊₁ − tᵢ)` within segment i.
+
+    Hostile input: key times that are not strictly increasing (repeated, unsorted or NaN) are a
+    `ValueError` when concrete, and give NaN everywhere when traced (never an orientation from
+    the wrong segment). A zero or NaN key gives NaN wherever it is used (its two segments for
+    slerp, four for squad, the whole curve for the spline). float16/bfloat16 splines solve
+    their tridiagonal system in float32.
 
     Args:
-        times: `(K,)` strictly increasing key times, K ≥ 2.
-        quats: `(..., K, 4)` keyframes; leading axes are independent trajectories.
+        times: `(K,)` strictly increasing key times, K ≥ 2 (K = 2 for every method).
+        quats: `(..., K, 4)` keyframes, any non-zero norm; leading axes are independent trajectories.
         query: query times, any shape `Q`.
         method: `"slerp"`, `"squad"` or `"spline"`.
         outside: `"clamp"` (default) holds the first/last keyframe for queries before/after the
@@ -195,6 +202,7 @@ def angular_velocity(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *, me
 
     `ω = 2 vec(q̇ q*)`, so that `q̇ = ½ [0, ω] q`; computed exactly by forward-mode autodiff of
     the interpolant in the query time. Shape `(..., *Q, 3)`. Body-frame: `rotate(conjugate(q), ω)`.
+    Key times and keys as in `interpolate` (unsorted times: `ValueError`, or NaN when traced).
 
     Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
@@ -215,7 +223,8 @@ def angular_acceleration(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *
                          outside: str = "clamp") -> Float[Array, "*batch 3"]:
     """Angular acceleration `dω/dt` of `interpolate(...)` at `query`, shape `(..., *Q, 3)`.
 
-    Continuous for `method="spline"` (C²); piecewise for the others.
+    Continuous for `method="spline"` (C²); piecewise for the others. Key times and keys as in
+    `interpolate` (unsorted times: `ValueError`, or NaN when traced).
 
     Examples:
         >>> import jaxquat as jq, jax.numpy as jnp

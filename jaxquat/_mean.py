@@ -23,6 +23,12 @@ def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
     > F. L. Markley, Y. Cheng, J. L. Crassidis, Y. Oshman, "Averaging quaternions",
     > J. Guidance, Control, and Dynamics 30(4), 2007.
 
+    Hostile input: any magnitude of `qᵢ` (rescaled by a power of two before squaring); a
+    zero-weight row is ignored exactly, even if it holds NaN, inf or zeros (padding); no weight
+    at all (M = 0, or every weight 0) has no mean and gives NaN, as does a negative weight
+    when traced (concrete negative weights are a `ValueError`); a zero or NaN `qᵢ` with
+    positive weight gives NaN. float16/bfloat16 are averaged in float32 and rounded back.
+
     Args:
         q: `(..., M, 4)` orientations (need not be unit: `qᵢ/‖qᵢ‖` is used).
         weights: `(..., M)` non-negative weights; all ones when None.
@@ -51,11 +57,12 @@ def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
 
 
 def _top(q, weights):
-    # Zero-weight rows are padding: their non-finite entries are zeroed (0 · NaN would poison the
-    # sum) and zero rows get a unit stand-in, so a padded set gives exactly the dropped one's mean.
-    drop = (weights == 0)[..., None]
-    q = jnp.where(drop & ~jnp.isfinite(q), 0.0, q)
-    q = jnp.where(drop & jnp.all(q == 0, axis=-1, keepdims=True), 1.0, q)
+    # Zero-weight rows are padding: replaced by a unit stand-in (0 · NaN would poison the sum, and
+    # a zero row would normalise to NaN) with no derivative, so a padded set gives exactly the
+    # dropped one's mean and gradients.
+    drop = weights == 0
+    q = jnp.where(drop[..., None], jnp.ones_like(q), q)
+    weights = jnp.where(drop, 0.0, weights)
     a = jnp.einsum("...m,...mi,...mj->...ij", weights, *(2 * (_unit(q),)))
     _, v, _ = top_eigh(a)
     v = jnp.where(v[..., :1] < 0, -v, v)

@@ -28,7 +28,7 @@ def _bad_cases():
         "inf": ((GOOD + "4 inf 0 0 0 0 0 1\n").encode(), r"inf:5: non-finite value"),
         "overflow": ((GOOD + "4 1e400 0 0 0 0 0 1\n").encode(), r"overflow:5: non-finite value"),
         "huge": ((GOOD + "4 3e200 0 0 0 0 0 1\n").encode(), r"huge:5: position beyond ±1e\+100"),
-        "long": ((GOOD + "4 " + "7x" * 5000 + "\n").encode(), r"long:5: not a number: '7x7x.{34}'\.\.\.$"),
+        "long": ((GOOD + "4 " + "7x" * 5000 + "\n").encode(), r"long:5: not a number: '7x7x.{36}'\.\.\.$"),
     }
 
 

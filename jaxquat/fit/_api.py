@@ -32,18 +32,20 @@ def _inputs(fn, source, target, weights):
 
 
 def _drop_padding(source, target, w):
-    """Zero the non-finite coordinates of zero-weight rows, so that `0 · NaN` never enters a sum.
+    """Zero-weight rows are padding: replaced by zeros, so that neither `0 · NaN` nor `0 · ∞`
+    (a finite 1e30 squared in float32) enters a sum, and given no derivative at all.
 
-    Only non-finite entries are replaced: a finite row with zero weight keeps its coordinates, so
-    the derivative with respect to its weight stays the true one. A problem with no points (M = 0)
-    gets one zero-weight row: the solvers need a non-empty residual, and the fit is `degenerate`.
+    The fit is then exactly the one with those rows dropped, in value and in derivative (the
+    derivative with respect to a zero weight is 0, as for a dropped row). A problem with no
+    points (M = 0) gets one zero-weight row: the solvers need a non-empty residual, and the fit
+    is `degenerate`.
     """
     if source.shape[-2] == 0:
         pad = lambda x: jnp.zeros(x.shape[:-2] + (1,) + x.shape[-1:], x.dtype)  # noqa: E731
         return pad(source), pad(target), jnp.zeros(w.shape[:-1] + (1,), w.dtype)
-    drop = (w == 0)[..., None]
-    clean = lambda x: jnp.where(drop & ~jnp.isfinite(x), 0.0, x)  # noqa: E731
-    return clean(source), clean(target), w
+    drop = w == 0
+    clean = lambda x: jnp.where(drop[..., None], 0.0, x)  # noqa: E731
+    return clean(source), clean(target), jnp.where(drop, 0.0, w)
 
 
 def _start(fn, init, batch, dtype):
@@ -177,7 +179,11 @@ _COMMON_DOC = """
         source: `(..., M, 3)` points in the source frame.
         target: `(..., M, 3)` the same points measured in the target frame.
         weights: `(..., M)` non-negative weights (None: all ones). Zero weight ignores a point,
-            so ragged batches can be padded. Weights enter linearly (not squared).
+            so ragged batches can be padded: a zero-weight row may hold NaN or inf and the
+            result is the one with the row dropped (values, and finite gradients). Weights
+            enter linearly (not squared). A negative weight is a `ValueError` when the weights
+            are concrete; traced, that problem's outputs are NaN with `converged=False`.
+            M = 0 (no points) gives `degenerate=True`.
         solver: `"closed"` (default; Horn's closed form), an optimistix solver
             (`"levenberg-marquardt"`, `"gauss-newton"`, `"dogleg"`, `"bfgs"`, or any optimistix
             least-squares solver or minimiser instance), or a jaxopt one (`"jaxopt-gauss-newton"`,
@@ -186,7 +192,11 @@ _COMMON_DOC = """
         loss: None (least squares) or a robust loss `"huber"`, `"cauchy"`, `"geman-mcclure"`
             with scale `loss_scale` (residual length where points start to count less).
             Closed form: `irls_steps` rounds of reweighting; iterative: robust residuals.
-        init: optional `(..., 4)` starting rotation for an iterative solver.
+            `loss_scale` must be > 0 and `irls_steps` an int ≥ 0 (`ValueError`; a traced
+            `loss_scale` ≤ 0 or NaN gives NaN outputs and `converged=False`).
+        init: optional `(..., 4)` starting rotation for an iterative solver (normalised first;
+            its batch shape must broadcast to the problems'). With `solver="closed"` it is a
+            `ValueError`: the closed form has no start and would ignore it.
         max_steps, rtol, atol: iterative-solver limits; tolerances default to eps^(3/4).
         covariance: also return the tangent-space covariance (see `FitResult`).
         residuals: also return the `(..., M, 3)` residual vectors.
@@ -195,7 +205,9 @@ _COMMON_DOC = """
 
     Returns:
         A `FitResult` with `quaternion`, `translation`, `scale`, `rms`, `converged`,
-        `degenerate`, `steps` (and `covariance`, `residuals` on request). Differentiable with
+        `degenerate`, `steps` (and `covariance`, `residuals` on request), in the input dtype;
+        float16/bfloat16 inputs are fitted in float32 and rounded back. `converged` is False
+        wherever an output is NaN, for every solver. Differentiable with
         respect to source, target and weights: the closed form through its top eigenpair, the
         iterative solvers by implicit differentiation at the optimum (correct only where
         `converged`).

@@ -15,8 +15,8 @@ class FitResult(eqx.Module):
         scale: `(...)`; ones unless `scale=True`.
         rms: `(...)` weighted root-mean-square residual `sqrt(Σ wᵢ ‖rᵢ‖² / Σ wᵢ)` of the plain
             (non-robust) residuals `rᵢ = s·rotate(q, sourceᵢ) + t − targetᵢ`.
-        converged: `(...)` bool. Closed form: always True. Iterative: the solver reached its
-            tolerance within `max_steps`. **Gradients through an iterative fit are only correct
+        converged: `(...)` bool. Closed form: True unless an output is NaN. Iterative: the
+            solver reached its tolerance within `max_steps` and the answer is finite. **Gradients through an iterative fit are only correct
             when this is True** (implicit differentiation assumes the optimum; measured 17 % off
             after an unconverged 3-step solve).
         degenerate: `(...)` bool: the data do not determine the rotation (rotation: all weighted
@@ -26,7 +26,9 @@ class FitResult(eqx.Module):
         steps: `(...)` solver steps taken (0 for the closed form; IRLS rounds for robust ones).
         covariance: `(..., p, p)` tangent-space covariance (rotation increment δ with
             `q = exp(δ/2) q̂`, then translation, then log-scale), `σ² (JᵀJ)⁻¹` from the
-            Gauss–Newton normal matrix and the residual variance; None unless requested.
+            Gauss–Newton normal matrix and the residual variance; symmetric positive
+            semi-definite, NaN where `degenerate` or with no residual degree of freedom
+            (3·#points ≤ p); None unless requested.
         residuals: `(..., M, 3)` per-point residual vectors; None unless requested.
     """
 

@@ -45,9 +45,15 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
     (rotation-vector second differences; `λ = smoothness`) with optimistix Levenberg–Marquardt in
     a tangent chart per key, gradients flowing through `interpolate` (slerp, squad or spline).
 
+    Hostile input: unsorted (or repeated, or NaN) key times, negative weights, `loss_scale` ≤ 0
+    and `smoothness` < 0 are a `ValueError` when concrete; traced, `keys` and `rms` are NaN and
+    `converged` False. Zero-weight observations are ignored even if they hold NaN or inf.
+    Shapes are checked against `times` and `key_times` (N ≥ 1, K ≥ 2), naming this function.
+    float16/bfloat16 are fitted in float32 and rounded back.
+
     Args:
-        key_times: `(K,)` increasing key times.
-        times: `(N,)` observation times.
+        key_times: `(K,)` strictly increasing key times.
+        times: `(N,)` observation times, N ≥ 1.
         source: `(N, 3)` a vector in the moving frame.
         target: `(N, 3)` its measurement in the fixed frame.
         weights: `(N,)` non-negative weights.
@@ -107,10 +113,11 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
                               method=method, smoothness=smoothness, loss=loss, loss_scale=loss_scale,
                               max_steps=max_steps, rtol=rtol, atol=atol)
         return eqx.tree_at(lambda r: (r.keys, r.rms), res, (res.keys.astype(dtype), res.rms.astype(dtype)))
-    # zero-weight rows are padding: non-finite entries there must not reach a sum (0 · NaN = NaN)
+    # zero-weight rows are padding (as in fit.pose): replaced, so no 0 · NaN reaches a sum
     drop = weights == 0
-    times = jnp.where(drop & ~jnp.isfinite(times), key_times[0], times)
-    source, target = (jnp.where(drop[:, None] & ~jnp.isfinite(x), 0.0, x) for x in (source, target))
+    times = jnp.where(drop, key_times[0], times)
+    source, target = (jnp.where(drop[:, None], 0.0, x) for x in (source, target))
+    weights = jnp.where(drop, 0.0, weights)
     loss_scale, smoothness = jnp.asarray(loss_scale, dtype), jnp.asarray(smoothness, dtype)
     tol = float(jnp.finfo(dtype).eps) ** 0.75
     q0 = _initial_keys(key_times, times, source, target, weights) if init is None else normalize(init)
