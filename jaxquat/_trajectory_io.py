@@ -70,14 +70,13 @@ def _read_bytes(path: Path) -> bytes:
         kind = ("a directory" if stat.S_ISDIR(info.st_mode) else "a pipe" if stat.S_ISFIFO(info.st_mode)
                 else "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else "not a file")
         raise TrajectoryFileError(f"{path}: cannot read: not a regular file ({kind})")
+    if info.st_size > MAX_BYTES:
+        raise TrajectoryFileError(f"{path}: cannot read: larger than {MAX_BYTES} bytes")
     try:
         with open(path, "rb") as f:
-            data = f.read(MAX_BYTES + 1)
+            return f.read()  # sized by the file (a read(limit) would allocate the whole limit)
     except OSError as e:
         raise TrajectoryFileError(f"{path}: cannot read: {e.strerror}") from None
-    if len(data) > MAX_BYTES:
-        raise TrajectoryFileError(f"{path}: cannot read: larger than {MAX_BYTES} bytes")
-    return data
 
 
 def _where(data: bytes, offset: int) -> tuple[int, int]:
