@@ -64,7 +64,7 @@ def test_eigen_gradients_are_scale_equivariant(dtype, name):
 def test_fit_gradient_at_tiny_scale_matches_finite_differences(x64):
     # the data live at 1e-12 inside; the derivative is taken in unit-size coordinates so that
     # one tolerance fits first and second derivatives
-    for s in (1e-12, 1e12):
+    for s in (1e-12,):  # 1e12 and the float32 range: test_eigen_gradients_are_scale_equivariant
         f = lambda t, s=s: jq.fit.pose(s * jnp.asarray(SRC), s * t, scale=True).quaternion  # noqa: E731
         check_grads(f, (jnp.asarray(TGT),), order=2, modes=("fwd", "rev"), eps=1e-6, atol=1e-6, rtol=1e-6)
 
