@@ -1,11 +1,17 @@
-"""The API reference builds without warnings (`mkdocs build --strict`) and covers the public API."""
+"""The API reference builds without warnings (`mkdocs build --strict`), covers the public API,
+and renders every notebook with its outputs (figures included)."""
 
+import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import nbformat
+
 import jaxquat as jq
+from notebook_runs import NOTEBOOKS, all_executed, problems
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,12 +30,37 @@ def test_every_public_function_is_in_the_reference():
     assert not missing, f"public functions missing from docs/: {sorted(missing)}"
 
 
-def test_mkdocs_build_strict(tmp_path):
+def test_every_notebook_is_in_the_nav():
+    nav = (ROOT / "mkdocs.yml").read_text()
+    missing = [p.name for p in NOTEBOOKS if f"notebooks/{p.name}" not in nav]
+    assert not missing, f"notebooks missing from mkdocs.yml's nav: {missing}"
+
+
+def test_mkdocs_build_strict(tmp_path, tmp_path_factory):
+    # CI time: the notebooks are the expensive part of this build, and test_notebooks.py needs
+    # them executed too, so each is executed once per test run (notebook_runs.py, shared across
+    # pytest-xdist workers) and this build renders those executed copies with mkdocs-jupyter's
+    # execution off. Executing at build time instead (execute: true, what a plain `mkdocs build`
+    # does) would run every notebook twice in CI, or serially in this one test instead of spread
+    # over the workers.
+    notebooks = all_executed(tmp_path_factory)
+    found = [msg for name, nb in notebooks.items() for msg in problems(name, nb)]
+    assert not found, "a notebook failed, so the reference would show it broken:\n" + "\n".join(found)
+    docs = tmp_path / "docs"
+    shutil.copytree(ROOT / "docs", docs, ignore=shutil.ignore_patterns("notebooks"))
+    (docs / "notebooks").mkdir()
+    for name, nb in notebooks.items():
+        nbformat.write(nb, docs / "notebooks" / name)
+    site = tmp_path / "site"
+    env = dict(os.environ, JAXQUAT_DOCS_DIR=str(docs), JAXQUAT_DOCS_EXECUTE="false")
     run = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-f", str(ROOT / "mkdocs.yml"), "-d", str(tmp_path)],
-        capture_output=True, text=True, cwd=ROOT, timeout=600,
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-f", str(ROOT / "mkdocs.yml"), "-d", str(site)],
+        capture_output=True, text=True, cwd=ROOT, timeout=600, env=env,
     )
     assert run.returncode == 0, run.stdout + run.stderr
-    page = (tmp_path / "api" / "slerp" / "index.html").read_text()
+    page = (site / "api" / "slerp" / "index.html").read_text()
     assert "jaxquat.slerp" in page and "algebraic" in page  # the docstring text, not just a heading
-    assert (tmp_path / "api" / "manifold" / "index.html").read_text().count("riemannian") >= 2
+    assert (site / "api" / "manifold" / "index.html").read_text().count("riemannian") >= 2
+    for path in NOTEBOOKS:
+        html = (site / "notebooks" / path.stem / "index.html").read_text()
+        assert "data:image/png;base64" in html, f"{path.name}: the rendered page shows no figure"
