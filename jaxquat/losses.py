@@ -168,3 +168,11 @@ def point_transfer(
     moved_target = rotate(q_target, points) + t_target
     err = jnp.sum((moved - moved_target) ** 2, axis=-1)
     return jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)
+
+
+# Pose losses on `(..., 7)` poses live with the pose algebra (jaxquat/pose/_losses.py).
+from .pose._losses import (  # noqa: E402
+    pose_geodesic as pose_geodesic,
+    pose_geodesic_squared as pose_geodesic_squared,
+    pose_point_transfer as pose_point_transfer,
+)

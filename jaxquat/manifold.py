@@ -18,10 +18,16 @@ Moments are kept in the world-frame coordinates of the Lie algebra and not paral
 between steps (the usual "Lie-group Adam"); for the small steps an optimiser takes, transport
 changes a moment by O(step) and does not affect convergence.
 
+Rigid poses (`jaxquat.pose`, `(..., 7)` `[q, t]`) are leaves of their own kind: their tangent
+gradient is the gradient with respect to a world-frame twist `ξ = [ω, v]` applied on the left,
+`∂/∂ξ L(compose(pose.exp(ξ), T))|₀ = [½ vec(∇q L ⊗ q*) + t × ∇t L, ∇t L]`, a `(..., 6)` array,
+and the retraction is `T ← compose(pose.exp(ξ), T)` (its `q` normalised).
+
 Parameters may be any pytree: `mask` says which leaves are quaternions (`(..., 4)`, any batch
-shape); the others (translations, scales, network weights) take ordinary Euclidean steps. It is a
-pytree of booleans with the structure of the parameters (or a prefix of it), a callable that
-returns one (as in `optax.masked`), or None: every leaf is a quaternion.
+shape) or poses; the others (translations, scales, network weights) take ordinary Euclidean
+steps. It is a pytree with the structure of the parameters (or a prefix of it) whose leaves are
+`True` or `"quaternion"` (a quaternion leaf), `"pose"` (a pose leaf) or `False` (Euclidean); a
+callable that returns one (as in `optax.masked`); or None: every leaf is a quaternion.
 
 Example — a pose `{"q": (4,), "t": (3,)}` fitted with Adam:
 
@@ -56,25 +62,41 @@ import optax
 from . import _components as C
 from ._algebra import conjugate, multiply, normalize
 from ._rotvec import from_rotvec
+from .pose._algebra import compose as _pose_compose
+from .pose._explog import exp as _pose_exp
 
 PyTree = Any
 Mask = PyTree | Callable[[PyTree], PyTree] | None
 
 
+_KINDS = ("quaternion", "pose")
+_TANGENT_SIZE = {"quaternion": 3, "pose": 6}
+
+
+def _kind(m) -> str:
+    """A mask leaf as a leaf kind: "quaternion", "pose" or "euclidean"."""
+    if isinstance(m, str):
+        if m not in _KINDS + ("euclidean",):
+            raise ValueError(f"jaxquat.manifold: a mask leaf must be a bool, 'quaternion' or 'pose', got {m!r}.")
+        return m
+    return "quaternion" if m else "euclidean"
+
+
 def _full_mask(mask: Mask, params: PyTree) -> PyTree:
-    """A boolean per leaf of `params`, from a prefix pytree, a callable, or None (all True)."""
+    """A kind per leaf of `params`, from a prefix pytree, a callable, or None (all quaternions)."""
     if mask is None:
-        return jax.tree.map(lambda _: True, params)
+        return jax.tree.map(lambda _: "quaternion", params)
     if callable(mask):
         mask = mask(params)
-    return jax.tree.map(lambda m, sub: jax.tree.map(lambda _: bool(m), sub), mask, params)
+    return jax.tree.map(lambda m, sub: jax.tree.map(lambda _: _kind(m), sub), mask, params)
 
 
-def _check_quaternion(fn: str, q) -> None:
-    if jnp.ndim(q) < 1 or jnp.shape(q)[-1] != 4:
+def _check_leaf(fn: str, kind: str, x) -> None:
+    size = 4 if kind == "quaternion" else 7
+    if jnp.ndim(x) < 1 or jnp.shape(x)[-1] != size:
         raise ValueError(
-            f"jaxquat.manifold.{fn}: a leaf marked as a quaternion must have shape (..., 4), "
-            f"got shape {jnp.shape(q)}."
+            f"jaxquat.manifold.{fn}: a leaf marked as a {kind} must have shape (..., {size}), "
+            f"got shape {jnp.shape(x)}."
         )
 
 
@@ -84,11 +106,23 @@ def _tangent_of(g, q):
     return 0.5 * jnp.stack([x, y, z], axis=-1)
 
 
+def _pose_tangent_of(g, T):
+    """`[½ vec(g_q ⊗ q*) + t × g_t, g_t]`: the gradient in the left twist of `exp(ξ) T`.
+
+    To first order `exp(ξ) T = [q + ½ [0, ω] q, t + ω × t + v]`, and `g_t · (ω × t) = ω · (t × g_t)`.
+    """
+    g_t, t = C.unstack(g[..., 4:]), C.unstack(T[..., 4:])
+    rot = _tangent_of(g[..., :4], T[..., :4]) + jnp.stack(C.cross(t, g_t), axis=-1)
+    return jnp.concatenate([rot, g[..., 4:]], axis=-1)
+
+
 def project(grads: PyTree, params: PyTree, mask: Mask = None) -> PyTree:
     """Tangent (Riemannian) gradients from Euclidean ones: `½ vec(∇q ⊗ q*)` on quaternion leaves.
 
     Quaternion leaves `(..., 4)` become `(..., 3)` (the gradient with respect to a world-frame
-    rotation vector `δ` in `exp(δ) q`); other leaves pass through unchanged.
+    rotation vector `δ` in `exp(δ) q`); pose leaves `(..., 7)` become `(..., 6)` (with respect to
+    a world-frame twist `ξ` in `compose(pose.exp(ξ), T)`, see the module docstring); other leaves
+    pass through unchanged.
 
     Examples:
         >>> import jax, jax.numpy as jnp, jaxquat as jq
@@ -99,11 +133,11 @@ def project(grads: PyTree, params: PyTree, mask: Mask = None) -> PyTree:
     """
     full = _full_mask(mask, params)
 
-    def leaf(is_quat, g, q):
-        if not is_quat:
+    def leaf(kind, g, x):
+        if kind == "euclidean":
             return g
-        _check_quaternion("project", q)
-        return _tangent_of(g, q)
+        _check_leaf("project", kind, x)
+        return _tangent_of(g, x) if kind == "quaternion" else _pose_tangent_of(g, x)
 
     return jax.tree.map(leaf, full, grads, params)
 
@@ -112,7 +146,8 @@ def retract(params: PyTree, tangent: PyTree, mask: Mask = None) -> PyTree:
     """Move each quaternion leaf along its tangent vector: `q ← normalize(exp(δ) q)`.
 
     `exp(δ) = from_rotvec(δ)` rotates by `‖δ‖` about `δ̂` in the world frame; the result is unit
-    (the normalisation only removes rounding). Other leaves take the Euclidean step `x + δ`.
+    (the normalisation only removes rounding). Pose leaves move along a `(..., 6)` twist,
+    `T ← compose(pose.exp(ξ), T)` with `q` normalised. Other leaves take the Euclidean step `x + δ`.
 
     Examples:
         >>> import jax.numpy as jnp, jaxquat as jq
@@ -122,16 +157,20 @@ def retract(params: PyTree, tangent: PyTree, mask: Mask = None) -> PyTree:
     """
     full = _full_mask(mask, params)
 
-    def leaf(is_quat, x, d):
-        if not is_quat:
+    def leaf(kind, x, d):
+        if kind == "euclidean":
             return x + d
-        _check_quaternion("retract", x)
-        if jnp.shape(d)[-1:] != (3,):
+        _check_leaf("retract", kind, x)
+        size = _TANGENT_SIZE[kind]
+        if jnp.shape(d)[-1:] != (size,):
             raise ValueError(
-                f"jaxquat.manifold.retract: the tangent of a quaternion leaf must have shape (..., 3), "
+                f"jaxquat.manifold.retract: the tangent of a {kind} leaf must have shape (..., {size}), "
                 f"got shape {jnp.shape(d)}."
             )
-        return normalize(multiply(from_rotvec(d), x))
+        if kind == "quaternion":
+            return normalize(multiply(from_rotvec(d), x))
+        moved = _pose_compose(_pose_exp(d), x)
+        return jnp.concatenate([normalize(moved[..., :4]), moved[..., 4:]], axis=-1)
 
     return jax.tree.map(leaf, full, params, tangent)
 
@@ -158,16 +197,22 @@ def tangent_grad(fun: Callable, mask: Mask = None, *, has_aux: bool = False) -> 
 
 
 def _tangent_zeros(params: PyTree, full: PyTree) -> PyTree:
-    """Parameters as the optimiser sees them: the origin of each quaternion's tangent chart."""
-    return jax.tree.map(lambda m, x: jnp.zeros(jnp.shape(x)[:-1] + (3,), jnp.result_type(x)) if m else x, full, params)
+    """Parameters as the optimiser sees them: the origin of each quaternion's (pose's) tangent chart."""
+
+    def leaf(kind, x):
+        if kind == "euclidean":
+            return x
+        return jnp.zeros(jnp.shape(x)[:-1] + (_TANGENT_SIZE[kind],), jnp.result_type(x))
+
+    return jax.tree.map(leaf, full, params)
 
 
 def riemannian(optimizer: optax.GradientTransformation, mask: Mask = None) -> optax.GradientTransformationExtraArgs:
-    """Wrap an optax optimiser so that it steps quaternion leaves on the rotation manifold.
+    """Wrap an optax optimiser so that it steps quaternion (and pose) leaves on their manifold.
 
     The wrapped optimiser receives tangent gradients (`project`), keeps its state in the
     3-dimensional tangent coordinates, and its tangent step `δ` is retracted (`retract`); the
-    returned updates are `retract(q, δ) − q` on quaternion leaves, so the usual
+    returned updates are `retract(q, δ) − q` on quaternion and pose leaves, so the usual
     `optax.apply_updates(params, updates)` lands exactly on the retracted, unit quaternion. Other
     leaves are updated as by `optimizer` itself. `update` needs `params`. Inner transformations
     that read `params` (weight decay, …) see 0 for quaternion leaves: the current point is the
@@ -175,7 +220,8 @@ def riemannian(optimizer: optax.GradientTransformation, mask: Mask = None) -> op
 
     Args:
         optimizer: any `optax.GradientTransformation` (`optax.adam(1e-2)`, a `chain`, …).
-        mask: which leaves are quaternions (see the module docstring); None: all of them.
+        mask: which leaves are quaternions or poses (see the module docstring); None: all
+            leaves are quaternions.
     """
     inner = optax.with_extra_args_support(optimizer)
 
@@ -193,7 +239,7 @@ def riemannian(optimizer: optax.GradientTransformation, mask: Mask = None) -> op
         with jax.numpy_dtype_promotion("standard"):
             steps, state = inner.update(tangent_grads, state, _tangent_zeros(params, full), **extra)
         moved = retract(params, steps, full)
-        updates = jax.tree.map(lambda m, new, x, d: new - x if m else d, full, moved, params, steps)
+        updates = jax.tree.map(lambda m, new, x, d: d if m == "euclidean" else new - x, full, moved, params, steps)
         return updates, state
 
     return optax.GradientTransformationExtraArgs(init, update)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import equinox as eqx
+import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 
@@ -28,6 +29,7 @@ class FitResult(eqx.Module):
             `q = exp(δ/2) q̂`, then translation, then log-scale), `σ² (JᵀJ)⁻¹` from the
             Gauss–Newton normal matrix and the residual variance; None unless requested.
         residuals: `(..., M, 3)` per-point residual vectors; None unless requested.
+        pose: `(..., 7)` the rigid pose `[quaternion, translation]` (a property, see below).
     """
 
     quaternion: Float[Array, "*batch 4"]
@@ -39,3 +41,12 @@ class FitResult(eqx.Module):
     steps: Int[Array, "*batch"]
     covariance: Float[Array, "*batch p p"] | None = None
     residuals: Float[Array, "*batch m 3"] | None = None
+
+    @property
+    def pose(self) -> Float[Array, "*batch 7"]:
+        """`(..., 7)` rigid pose `[w, x, y, z, tx, ty, tz]` of the fit, for `jaxquat.pose`.
+
+        Rotation and translation only; a fitted scale stays in `scale`:
+        `target ≈ jaxquat.pose.apply(result.pose[..., None, :], result.scale[..., None, None] * source)`.
+        """
+        return jnp.concatenate([self.quaternion, self.translation], axis=-1)

@@ -19,3 +19,5 @@ from ._algebra import (
     to_parts as to_parts,
 )
 from ._explog import exp as exp, log as log
+from ._dual import from_dual_quaternion as from_dual_quaternion, to_dual_quaternion as to_dual_quaternion
+from ._interpolate import interpolate as interpolate, resample as resample

@@ -1,0 +1,109 @@
+"""Pose losses: twist norms of the relative pose and point transfer, safe at a perfect match.
+
+Re-exported from `jaxquat.losses`. The relative pose is `jaxquat.pose.difference(a, b)`, which is
+computed from the differences `qb − qa`, `tb − ta` and is therefore exactly the identity for
+identical inputs under `jit` too: the squared loss then has an exactly zero gradient and its
+exact Hessian, the plain one its minimal-norm subgradient 0.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+from .. import _components as C
+from .._safe import sqrt0
+from .._shapes import batch_shape, prepare
+from ._algebra import difference_c, pack, rotate, split
+from ._explog import log
+
+Scalar = Float[Array, "*batch"]
+
+
+def pose_geodesic_squared(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.0,
+                          translation_weight: ArrayLike = 1.0) -> Scalar:
+    """Weighted squared twist norm `wr ‖ω‖² + wt ‖v‖²` of `[ω, v] = log(b a⁻¹)`, shape `(...)`.
+
+    `‖ω‖` is the rotation angle between `a` and `b` (in [0, π]); `v` the translational part of
+    the relative twist (`pose.log`), so the loss is the squared geodesic distance of SE(3) under
+    the left-invariant metric with weights `wr`, `wt`. Smooth at a perfect match, where the
+    gradient is exactly 0 and the Hessian exact (`2 diag(wr, wt)` in twist coordinates), also
+    under `jit`. Sign-invariant in `q`, invariant to the scale of non-zero `q`.
+
+    Args:
+        a: `(..., 7)` predicted poses.
+        b: `(..., 7)` target poses.
+        rotation_weight: `wr`, broadcast against the batch (rad⁻²).
+        translation_weight: `wt`, broadcast against the batch (length⁻²).
+
+    Examples:
+        >>> import jaxquat as jq
+        >>> a = jq.pose.from_parts(jq.from_axis_angle([1.0, 0.0, 0.0], 0.3), [0.0, 0.0, 0.0])
+        >>> b = jq.pose.from_parts(jq.identity(), [0.0, 0.4, 0.0])
+        >>> print(jq.losses.pose_geodesic_squared(a, b, translation_weight=0.0).round(6))
+        0.09
+    """
+    a, b = prepare("losses.pose_geodesic_squared", a=(a, 7), b=(b, 7))
+    return _twist_sq(a, b, rotation_weight, translation_weight)
+
+
+def _twist_sq(a, b, rotation_weight, translation_weight):
+    xi = C.unstack(log(pack(*difference_c(split(a), split(b)))))
+    wr, wt = (jnp.asarray(w, a.dtype) for w in (rotation_weight, translation_weight))
+    return wr * C.sumsq(*xi[:3]) + wt * C.sumsq(*xi[3:])
+
+
+def pose_geodesic(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.0,
+                  translation_weight: ArrayLike = 1.0) -> Scalar:
+    """Weighted twist norm `sqrt(wr ‖ω‖² + wt ‖v‖²)` of `log(b a⁻¹)`, shape `(...)`.
+
+    The square root of `pose_geodesic_squared`. Like `geodesic`, it has a cone at a perfect
+    match: its gradient there is 0 (the minimal-norm subgradient), exactly, under `jit` too;
+    use the squared loss for Hessians or Gauss–Newton.
+
+    Examples:
+        >>> import jaxquat as jq
+        >>> a = jq.pose.from_parts(jq.identity(), [3.0, 0.0, 0.0])
+        >>> b = jq.pose.from_parts(jq.identity(), [0.0, 4.0, 0.0])
+        >>> print(jq.losses.pose_geodesic(a, b))
+        5.0
+    """
+    a, b = prepare("losses.pose_geodesic", a=(a, 7), b=(b, 7))
+    return sqrt0(_twist_sq(a, b, rotation_weight, translation_weight))
+
+
+def pose_point_transfer(a: ArrayLike, b: ArrayLike, points: ArrayLike, weights: ArrayLike | None = None) -> Scalar:
+    """Weighted mean `Σᵢ wᵢ ‖apply(a, xᵢ) − apply(b, xᵢ)‖² / Σᵢ wᵢ` over points `(..., M, 3)`.
+
+    `jaxquat.losses.point_transfer` for `(..., 7)` poses: smooth everywhere, it weighs the
+    rotation error by the extent of the object.
+
+    Args:
+        a: `(..., 7)` predicted poses.
+        b: `(..., 7)` target poses.
+        points: `(..., M, 3)` points in the object frame.
+        weights: `(..., M)` non-negative, or None (all 1).
+
+    Examples:
+        >>> import jaxquat as jq, jax.numpy as jnp
+        >>> x = jnp.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        >>> a = jq.pose.from_parts(jq.from_axis_angle([0.0, 0.0, 1.0], jnp.pi), jnp.zeros(3))
+        >>> print(jq.losses.pose_point_transfer(a, jq.pose.identity(), x).round(6))
+        4.0
+    """
+    fn = "losses.pose_point_transfer"
+    a, b = prepare(fn, a=(a, 7), b=(b, 7))
+    points = prepare(fn, points=(jnp.asarray(points, a.dtype), 3))
+    if points.ndim < 2:
+        raise ValueError(f"jaxquat.{fn}: `points` must have shape (..., M, 3), got shape {points.shape}.")
+    m = points.shape[-2]
+    weights = jnp.ones(points.shape[:-1], a.dtype) if weights is None else jnp.asarray(weights, a.dtype)
+    if weights.shape[-1:] != (m,):
+        raise ValueError(f"jaxquat.{fn}: `weights` must have shape (..., {m}), got shape {weights.shape}.")
+    batch = batch_shape(fn, poses=a.shape[:-1], points=points.shape[:-2], weights=weights.shape[:-1])
+    a, b = (jnp.broadcast_to(x[..., None, :], batch + (m, 7)) for x in (a, b))
+    x = C.unstack(jnp.broadcast_to(points, batch + (m, 3)))
+    (qa, ta), (qb, tb) = split(a), split(b)
+    err = C.sumsq(*(ra + sa - rb - sb for ra, sa, rb, sb in zip(rotate(qa, x), ta, rotate(qb, x), tb)))
+    weights = jnp.broadcast_to(weights, batch + (m,))
+    return jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)
