@@ -46,6 +46,7 @@ from ._representations import (
     to_9d as to_9d,
 )
 from . import fit as fit, io as io, losses as losses, manifold as manifold
+from . import metrics as metrics
 from . import pose as pose
 from ._rotvec import from_rotvec as from_rotvec, to_rotvec as to_rotvec
 from ._slerp import slerp as slerp

@@ -1,4 +1,4 @@
-"""Reading trajectories: TUM/CSV files, time association, and the shipped TUM sample.
+"""Reading trajectories: TUM/CSV and KITTI files, time association, and the shipped TUM sample.
 
 The sample is every 10th ground-truth pose of the TUM RGB-D sequence `freiburg1_xyz`
 (J. Sturm et al., IROS 2012; CC BY 4.0, attribution in `jaxquat/data/README.md`).
@@ -9,6 +9,7 @@ from __future__ import annotations
 from importlib.resources import files
 from pathlib import Path
 
+from ._kitti_io import read_kitti as read_kitti
 from ._trajectory_io import TrajectoryFileError as TrajectoryFileError
 from ._trajectory_io import associate as associate
 from ._trajectory_io import read_trajectory as read_trajectory

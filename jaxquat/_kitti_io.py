@@ -1,0 +1,87 @@
+"""Reading KITTI-style pose files: one pose per line, the 12 numbers of its 3×4 matrix `[R | t]`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ._trajectory_io import TrajectoryFileError
+
+# KITTI's ground truth prints 7 significant digits, so its rotation blocks are orthonormal to
+# ~1e-6; anything much further off is not a rotation (a transposed file, a scaled estimate).
+_ORTHONORMAL_TOL = 1e-3
+
+
+def read_kitti(path):
+    """`(index (N,), positions (N, 3), quaternions (N, 4) scalar-first, unit)` from a KITTI file.
+
+    Each non-empty line holds `r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz` (the first three
+    rows of the 4×4 pose, row-major; `#` starts a comment). There are no timestamps: the first
+    output is the pose index `0, 1, …`, so two files are associated pose by pose. The rotation
+    block goes through `jaxquat.pose.from_matrix` (Shepperd's method) in float64.
+
+    Raises:
+        TrajectoryFileError: (a `ValueError`) naming the file, the line and the reason: not 12
+            numbers, a non-finite value, a block that is not a rotation, or fewer than 3 poses.
+
+    Examples:
+        >>> import tempfile, pathlib, jaxquat as jq
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "poses.txt"
+        >>> _ = path.write_text("1 0 0 0 0 1 0 0 0 0 1 0\\n1 0 0 1 0 1 0 0 0 0 1 0\\n0 -1 0 2 1 0 0 0 0 0 1 0\\n")
+        >>> index, positions, quats = jq.io.read_kitti(path)
+        >>> print(index, positions[2], quats[2].round(4))
+        [0. 1. 2.] [2. 0. 0.] [0.7071 0.     0.     0.7071]
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as e:
+        raise TrajectoryFileError(f"{path}: cannot read: {e.strerror}") from None
+    rows = []
+    for number, line in enumerate(lines, start=1):
+        text = line.split("#", 1)[0].strip()
+        if text:
+            rows.append(_parse_row(path, number, text))
+    if len(rows) < 3:
+        raise TrajectoryFileError(f"{path}: need at least 3 poses, found {len(rows)}")
+    mats = np.array(rows).reshape(-1, 3, 4)
+    poses = _poses(mats)
+    return np.arange(len(mats), dtype=float), poses[:, 4:], poses[:, :4]
+
+
+def _parse_row(path, number, text):
+    fields = text.split()
+    try:
+        values = np.array([float(f) for f in fields])
+    except ValueError:
+        bad = next(f for f in fields if not _is_float(f))
+        raise TrajectoryFileError(f"{path}:{number}: not a number: {bad!r}") from None
+    if len(values) != 12:
+        raise TrajectoryFileError(f"{path}:{number}: expected 12 values (a 3×4 pose matrix, row-major), "
+                                  f"got {len(values)}")
+    if not np.all(np.isfinite(values)):
+        raise TrajectoryFileError(f"{path}:{number}: non-finite value")
+    r = values.reshape(3, 4)[:, :3]
+    off = np.abs(r.T @ r - np.eye(3)).max()
+    if off > _ORTHONORMAL_TOL or np.linalg.det(r) <= 0:
+        raise TrajectoryFileError(f"{path}:{number}: the 3×3 block is not a rotation matrix "
+                                  f"(|RᵀR − I| = {off:.2g}, det = {np.linalg.det(r):.3g})")
+    return values
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def _poses(mats):
+    import jax
+
+    from .pose import from_matrix
+
+    with jax.enable_x64(True):  # float64 whatever the caller's setting (file values are float64)
+        return np.asarray(from_matrix(mats), np.float64)
