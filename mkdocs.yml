@@ -26,6 +26,7 @@ nav:
       - Fitting poses: notebooks/03_pose_fitting.ipynb
       - Fitting trajectories: notebooks/04_trajectory_fitting.ipynb
       - Scale: notebooks/05_scale.ipynb
+      - Poses and trajectories: notebooks/06_poses_and_trajectories.ipynb
 plugins:
   - search
   # The notebooks (docs/notebooks is a link to ../notebooks, committed without outputs) are
