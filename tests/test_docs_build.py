@@ -40,9 +40,11 @@ def test_mkdocs_build_strict(tmp_path, tmp_path_factory):
     # CI time: the notebooks are the expensive part of this build, and test_notebooks.py needs
     # them executed too, so each is executed once per test run (notebook_runs.py, shared across
     # pytest-xdist workers) and this build renders those executed copies with mkdocs-jupyter's
-    # execution off. Executing at build time instead (execute: true, what a plain `mkdocs build`
-    # does) would run every notebook twice in CI, or serially in this one test instead of spread
-    # over the workers.
+    # execution off. Measured on the CI machine's 2 cores: rendering the six executed notebooks
+    # adds ~2.5 s of CPU to the build (0.9 s -> 3.4 s); executing them at build time instead
+    # (execute: true, what a plain `mkdocs build` does) would add the notebooks' whole run,
+    # ~2-3 min of CPU, a second time — or, with test_notebooks.py reading the build's output,
+    # run all six serially inside this one test instead of spread over the workers.
     notebooks = all_executed(tmp_path_factory)
     found = [msg for name, nb in notebooks.items() for msg in problems(name, nb)]
     assert not found, "a notebook failed, so the reference would show it broken:\n" + "\n".join(found)
