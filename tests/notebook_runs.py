@@ -23,6 +23,7 @@ from pathlib import Path
 
 import nbformat
 from nbclient import NotebookClient
+from nbclient.exceptions import CellExecutionError
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
@@ -68,7 +69,9 @@ def _execute(path: Path) -> nbformat.NotebookNode:
     nb = nbformat.read(path, as_version=4)
     try:
         NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
-    except Exception as error:  # the failing cell's error is in its outputs; keep the rest for the report
+    except CellExecutionError:
+        pass  # the failing cell holds the error as its output, and problems() reports it
+    except Exception as error:  # a timeout or a dead kernel: no cell holds it
         nb.metadata[_FAILURE] = f"{type(error).__name__}: {str(error)[-2000:]}"
     finally:
         for k, v in saved.items():

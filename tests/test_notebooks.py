@@ -7,6 +7,7 @@ API reference build (test_docs_build.py) renders the same executed copy instead 
 
 import nbformat
 import pytest
+from nbformat.v4 import new_code_cell, new_notebook, new_output
 
 from notebook_runs import NOTEBOOKS, executed, problems
 
@@ -27,3 +28,14 @@ def test_notebook_is_committed_without_outputs(path):
 def test_notebook_runs_top_to_bottom(path, tmp_path_factory):
     found = problems(path.name, executed(path, tmp_path_factory))
     assert not found, "\n".join(found)
+
+
+def test_a_failing_notebook_is_reported_by_name_cell_and_error():
+    failed = new_notebook(cells=[new_code_cell("x = 1"), new_code_cell("1 / 0", outputs=[
+        new_output("error", ename="ZeroDivisionError", evalue="division by zero", traceback=[])])])
+    assert problems("09_broken.ipynb", failed) == [
+        "09_broken.ipynb, cell 1: ZeroDivisionError: division by zero", "09_broken.ipynb: no figure was drawn"]
+    failed.metadata["jaxquat_execution_failure"] = "DeadKernelError: Kernel died"
+    assert problems("09_broken.ipynb", failed)[0] == "09_broken.ipynb: DeadKernelError: Kernel died"
+    drew = new_notebook(cells=[new_code_cell("plot()", outputs=[new_output("display_data", data={"image/png": "iVBO"})])])
+    assert problems("10_fine.ipynb", drew) == []
