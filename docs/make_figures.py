@@ -31,14 +31,16 @@ TAG = "figure:"
 
 def tagged_cells(nb) -> dict[str, int]:
     """{figure name: cell index} of the cells tagged `figure:NAME`."""
-    return {t[len(TAG):]: i for i, c in enumerate(nb.cells) for t in c.metadata.get("tags", []) if t.startswith(TAG)}
+    tags = ((i, t) for i, c in enumerate(nb.cells) for t in c.metadata.get("tags", []))
+    return {t[len(TAG):]: i for i, t in tags if t.startswith(TAG)}
 
 
 def figures_in(nb) -> dict[str, bytes]:
     """{figure name: PNG bytes} of an executed notebook's tagged cells (those that drew one)."""
     found = {}
     for name, i in tagged_cells(nb).items():
-        pngs = [o.data["image/png"] for o in nb.cells[i].get("outputs", []) if "image/png" in o.get("data", {})]
+        outputs = nb.cells[i].get("outputs", [])
+        pngs = [o.data["image/png"] for o in outputs if "image/png" in o.get("data", {})]
         if pngs:
             found[name] = base64.b64decode(pngs[-1])
     return found
@@ -49,20 +51,25 @@ def execute(path: Path):
     os.environ["PATH"] = os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", "")
     os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
     nb = nbformat.read(path, as_version=4)
-    NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+    resources = {"metadata": {"path": str(path.parent)}}
+    NotebookClient(nb, timeout=600, kernel_name="python3", resources=resources).execute()
     return nb
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--from", dest="executed", type=Path, help="folder of already executed notebooks")
+    parser.add_argument("--from", dest="executed", type=Path,
+                        help="folder of already executed notebooks")
     args = parser.parse_args(argv)
     FIGURE_DIR.mkdir(exist_ok=True)
     for path in sorted(NOTEBOOK_DIR.glob("*.ipynb")):
         wanted = tagged_cells(nbformat.read(path, as_version=4))
         if not wanted:
             continue
-        nb = nbformat.read(args.executed / path.name, as_version=4) if args.executed else execute(path)
+        if args.executed:
+            nb = nbformat.read(args.executed / path.name, as_version=4)
+        else:
+            nb = execute(path)
         drawn = figures_in(nb)
         if missing := sorted(set(wanted) - set(drawn)):
             print(f"{path.name}: the cells tagged {missing} drew no figure", file=sys.stderr)

@@ -2,8 +2,8 @@
 
 Two tests need an executed notebook: tests/test_notebooks.py (it ran without errors and drew a
 figure) and tests/test_docs_build.py (the API reference renders it, outputs included). Executing
-is the expensive part — the notebooks are minutes of the suite's CI time — so it must happen once,
-not once per consumer, whichever test comes first and on whichever pytest-xdist worker.
+is the expensive part — the notebooks are minutes of the suite's CI time — so it must happen
+once, not once per consumer, whichever test comes first and on whichever pytest-xdist worker.
 
 The executed notebook is cached in the directory that all workers of one run share (the parent
 of each worker's base temporary directory, the pattern pytest-xdist documents for session data),
@@ -27,7 +27,8 @@ from nbclient.exceptions import CellExecutionError
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
-_FAILURE = "jaxquat_execution_failure"  # metadata key: an error that is no cell's output (timeout, dead kernel)
+# Metadata key of an error that no cell holds as its output (a timeout, a dead kernel).
+_FAILURE = "jaxquat_execution_failure"
 
 
 def cache_dir(tmp_path_factory) -> Path:
@@ -68,7 +69,8 @@ def _execute(path: Path) -> nbformat.NotebookNode:
     os.environ.update(env)
     nb = nbformat.read(path, as_version=4)
     try:
-        NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+        resources = {"metadata": {"path": str(path.parent)}}
+        NotebookClient(nb, timeout=600, kernel_name="python3", resources=resources).execute()
     except CellExecutionError:
         pass  # the failing cell holds the error as its output, and problems() reports it
     except Exception as error:  # a timeout or a dead kernel: no cell holds it
@@ -104,7 +106,9 @@ def all_executed(tmp_path_factory) -> dict[str, nbformat.NotebookNode]:
     results: dict[str, nbformat.NotebookNode] = {}
     for blocking in (False, True):  # first take the free ones, then wait for the busy ones
         for path in NOTEBOOKS:
-            if path.name not in results and (nb := executed(path, tmp_path_factory, blocking)) is not None:
+            if path.name in results:
+                continue
+            if (nb := executed(path, tmp_path_factory, blocking)) is not None:
                 results[path.name] = nb
     return results
 

@@ -47,7 +47,7 @@ def test_mkdocs_build_strict(tmp_path, tmp_path_factory):
     # run all six serially inside this one test instead of spread over the workers.
     notebooks = all_executed(tmp_path_factory)
     found = [msg for name, nb in notebooks.items() for msg in problems(name, nb)]
-    assert not found, "a notebook failed, so the reference would show it broken:\n" + "\n".join(found)
+    assert not found, "a notebook failed; the reference would show it broken:\n" + "\n".join(found)
     docs = tmp_path / "docs"
     shutil.copytree(ROOT / "docs", docs, ignore=shutil.ignore_patterns("notebooks"))
     (docs / "notebooks").mkdir()
@@ -56,7 +56,8 @@ def test_mkdocs_build_strict(tmp_path, tmp_path_factory):
     site = tmp_path / "site"
     env = dict(os.environ, JAXQUAT_DOCS_DIR=str(docs), JAXQUAT_DOCS_EXECUTE="false")
     run = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-f", str(ROOT / "mkdocs.yml"), "-d", str(site)],
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-q",
+         "-f", str(ROOT / "mkdocs.yml"), "-d", str(site)],
         capture_output=True, text=True, cwd=ROOT, timeout=600, env=env,
     )
     assert run.returncode == 0, run.stdout + run.stderr

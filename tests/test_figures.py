@@ -25,7 +25,8 @@ def test_the_readme_shows_committed_figures_of_the_notebooks():
         png = ROOT / "docs" / "figures" / f"{name}.png"
         assert png.exists(), f"{png.name} is missing: run python docs/make_figures.py"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", f"{png.name} is not a PNG"
-        assert f"](docs/figures/{name}.png)" in readme, f"the README does not show docs/figures/{name}.png"
+        link = f"](docs/figures/{name}.png)"
+        assert link in readme, f"the README does not show docs/figures/{name}.png"
     stale = {p.stem for p in (ROOT / "docs" / "figures").glob("*.png")} - NAMES
     assert not stale, f"figures no notebook cell draws (remove them): {sorted(stale)}"
 

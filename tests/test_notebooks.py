@@ -21,7 +21,8 @@ def test_notebook_is_committed_without_outputs(path):
     nb = nbformat.read(path, as_version=4)
     for cell in nb.cells:
         if cell.cell_type == "code":
-            assert cell.outputs == [] and cell.execution_count is None, f"{path.name}: strip the outputs"
+            stripped = cell.outputs == [] and cell.execution_count is None
+            assert stripped, f"{path.name}: strip the outputs"
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -31,11 +32,14 @@ def test_notebook_runs_top_to_bottom(path, tmp_path_factory):
 
 
 def test_a_failing_notebook_is_reported_by_name_cell_and_error():
-    failed = new_notebook(cells=[new_code_cell("x = 1"), new_code_cell("1 / 0", outputs=[
-        new_output("error", ename="ZeroDivisionError", evalue="division by zero", traceback=[])])])
+    error = new_output("error", ename="ZeroDivisionError", evalue="division by zero", traceback=[])
+    failed = new_notebook(cells=[new_code_cell("x = 1"), new_code_cell("1 / 0", outputs=[error])])
     assert problems("09_broken.ipynb", failed) == [
-        "09_broken.ipynb, cell 1: ZeroDivisionError: division by zero", "09_broken.ipynb: no figure was drawn"]
+        "09_broken.ipynb, cell 1: ZeroDivisionError: division by zero",
+        "09_broken.ipynb: no figure was drawn",
+    ]
     failed.metadata["jaxquat_execution_failure"] = "DeadKernelError: Kernel died"
     assert problems("09_broken.ipynb", failed)[0] == "09_broken.ipynb: DeadKernelError: Kernel died"
-    drew = new_notebook(cells=[new_code_cell("plot()", outputs=[new_output("display_data", data={"image/png": "iVBO"})])])
+    figure = new_output("display_data", data={"image/png": "iVBO"})
+    drew = new_notebook(cells=[new_code_cell("plot()", outputs=[figure])])
     assert problems("10_fine.ipynb", drew) == []
