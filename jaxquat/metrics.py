@@ -49,7 +49,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import fit as _fit, pose as _pose
 from ._algebra import conjugate, multiply, rotate
-from ._safe import atan2_nonneg, sqrt0
+from ._safe import atan2_nonneg
 from ._shapes import as_floats, batch_shape
 
 Poses = Float[Array, "*batch n 7"]
@@ -81,6 +81,15 @@ def _trajectories(fn, est, ref, min_poses):
     batch = batch_shape(f"metrics.{fn}", est=est.shape[:-2], ref=ref.shape[:-2])
     shape = batch + est.shape[-2:]
     return jnp.broadcast_to(est, shape), jnp.broadcast_to(ref, shape)
+
+
+def sqrt0(s):
+    """`sqrt(s)` with derivative 0 at `s = 0` (the cone's minimal-norm subgradient) and NaN kept NaN.
+
+    (`jaxquat._safe.sqrt0` maps NaN to 0, which would score a NaN estimate as perfect.)
+    """
+    positive = s > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, s, jnp.ones_like(s))), s * 0.0)
 
 
 # --- exact differences ------------------------------------------------------------------------
@@ -314,7 +323,8 @@ def stats(errors: ArrayLike) -> dict[str, Float[Array, "*batch"]]:
     (e,) = as_floats(errors)
     if e.ndim < 1 or e.shape[-1] == 0:
         raise ValueError(f"jaxquat.metrics.stats: `errors` must have shape (..., M) with M ≥ 1, got shape {tuple(e.shape)}.")
-    return _stats(e)
+    out = _stats(e)  # a jitted dict comes back with sorted keys: restore evo's order
+    return {k: out[k] for k in STATISTICS}
 
 
 @jax.jit
