@@ -161,11 +161,12 @@ def _plot(path, title, ref_xyz, est_xyz, at, times, label, errors, stats):
     top.set(aspect="equal", xlabel="x (m)", ylabel="y (m)", title="estimate coloured by error (top view)")
     top.legend(loc="best")
     fig.colorbar(lines, ax=top, label=title.splitlines()[0])
+    times = times - times[0] if label == "timestamps" else times
     over_time.plot(times, errors, color="0.3", lw=1, label="error")
     for name, style in (("rmse", "-"), ("median", ":"), ("mean", "--")):
         over_time.axhline(stats[name], ls=style, color={"rmse": "C0", "median": "C1", "mean": "C2"}[name], label=name)
     over_time.axhspan(stats["mean"] - stats["std"], stats["mean"] + stats["std"], color="C2", alpha=0.15, label="std")
-    over_time.set(xlabel="t (s)" if label == "timestamps" else "index", ylabel="error",
-                  title=title.replace("\n", " "))
+    over_time.set(xlabel="t − t₀ (s)" if label == "timestamps" else "index", ylabel="error")
+    over_time.set_title(title, fontsize="medium")
     over_time.legend(loc="best")
     fig.savefig(path, dpi=90)
