@@ -18,6 +18,7 @@ nav:
       - Manifold optimisation: api/manifold.md
       - Fitting: api/fit.md
       - Trajectory files: api/io.md
+      - Trajectory metrics: api/metrics.md
 plugins:
   - search
   - mkdocstrings:
