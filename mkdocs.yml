@@ -20,6 +20,7 @@ nav:
       - Manifold optimisation: api/manifold.md
       - Fitting: api/fit.md
       - Trajectory files: api/io.md
+      - Trajectory metrics: api/metrics.md
   - Notebooks:
       - Quaternions: notebooks/01_quaternions.ipynb
       - Safe gradients: notebooks/02_safe_gradients.ipynb
