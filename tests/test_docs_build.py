@@ -42,9 +42,10 @@ def test_mkdocs_build_strict(tmp_path, tmp_path_factory):
     # pytest-xdist workers) and this build renders those executed copies with mkdocs-jupyter's
     # execution off. Measured on the CI machine's 2 cores: rendering the six executed notebooks
     # adds ~2.5 s of CPU to the build (0.9 s -> 3.4 s); executing them at build time instead
-    # (execute: true, what a plain `mkdocs build` does) would add the notebooks' whole run,
-    # ~2-3 min of CPU, a second time — or, with test_notebooks.py reading the build's output,
-    # run all six serially inside this one test instead of spread over the workers.
+    # (execute: true, what a plain `mkdocs build` does) would add the notebooks' whole run a
+    # second time: a plain build took 183 s of CPU against 3.4 s here — or, with
+    # test_notebooks.py reading the build's output, run all six serially inside this one test
+    # instead of spread over the two workers.
     notebooks = all_executed(tmp_path_factory)
     found = [msg for name, nb in notebooks.items() for msg in problems(name, nb)]
     assert not found, "a notebook failed; the reference would show it broken:\n" + "\n".join(found)
@@ -66,4 +67,8 @@ def test_mkdocs_build_strict(tmp_path, tmp_path_factory):
     assert (site / "api" / "manifold" / "index.html").read_text().count("riemannian") >= 2
     for path in NOTEBOOKS:
         html = (site / "notebooks" / path.stem / "index.html").read_text()
-        assert "data:image/png;base64" in html, f"{path.name}: the rendered page shows no figure"
+        # an <img> per figure (the stylesheet has data:image/png URLs of its own: not those)
+        shown = len(re.findall(r'<img [^>]*src="data:image/png;base64,', html))
+        drawn = sum("image/png" in o.get("data", {}) for c in notebooks[path.name].cells
+                    for o in c.get("outputs", []))
+        assert shown == drawn >= 1, f"{path.name}: {drawn} figures drawn, {shown} on the rendered page"
