@@ -5,7 +5,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 import pytest
-from scipy.spatial.transform import RigidTransform, Rotation
+from scipy.spatial.transform import RigidTransform, Rotation, Slerp
 
 import jaxquat as jq
 from helpers import assert_close, assert_quat_close, random_quats
@@ -144,3 +144,156 @@ def test_exp_log_match_scipy(x64):
     neg = T * np.r_[-np.ones(4), np.ones(3)]
     assert np.array_equal(np.asarray(P.log(neg)), np.asarray(P.log(T)))  # q and −q: same twist
     assert_close(P.log(T * np.r_[2.5 * np.ones(4), np.ones(3)]), P.log(T), 1e-12)  # scale-invariant
+
+
+def test_dual_quaternions_match_scipy(dtype):
+    tol = 2e-6 if dtype == jnp.float32 else 1e-14
+    dq = P.to_dual_quaternion(jnp.asarray(A, dtype))
+    assert dq.shape == (50, 8) and dq.dtype == dtype
+    expected = _scipy(A).as_dual_quat(scalar_first=True)
+    sign = np.sign(np.sum(np.asarray(dq[:, :4], np.float64) * expected[:, :4], -1, keepdims=True))
+    assert_close(dq, sign * expected, 4 * tol)
+    _assert_pose_close(P.from_dual_quaternion(expected), A, 4 * tol)
+    scaled = P.from_dual_quaternion(-3.0 * expected)  # the real part is kept as given, t is invariant
+    assert_close(scaled[:, 4:], A[:, 4:], 4 * tol)
+    assert_close(scaled[:, :4], -3.0 * expected[:, :4], 4 * tol)
+    assert P.from_dual_quaternion(dq).dtype == dtype
+
+
+def _screw_oracle(a, b, t):
+    """exp(t log(b a⁻¹)) a, with SciPy's exponential coordinates."""
+    d = (_scipy(b) * _scipy(a).inv()).as_exp_coords()
+    return _from_scipy(RigidTransform.from_exp_coords(t[:, None] * d) * _scipy(a))
+
+
+def test_interpolate_against_scipy(x64):
+    t = np.linspace(-0.5, 1.5, 50)
+    _assert_pose_close(P.interpolate(A, B, t), _screw_oracle(A, B, t), 1e-12)
+    rot = Rotation.from_quat(np.concatenate([A[:, 1:4], A[:, :1]], -1))
+    rot_b = Rotation.from_quat(np.concatenate([B[:, 1:4], B[:, :1]], -1))
+    inside = (t >= 0) & (t <= 1)
+    slerped = [Slerp([0, 1], Rotation.concatenate([r, s]))(u) for r, s, u in zip(rot[inside], rot_b[inside], t[inside])]
+    got = P.interpolate(A, B, t, method="decoupled")
+    assert_quat_close(got[inside, :4], np.array([np.r_[r.as_quat()[3], r.as_quat()[:3]] for r in slerped]), 1e-12)
+    assert_close(got[:, 4:], (1 - t)[:, None] * A[:, 4:] + t[:, None] * B[:, 4:], 1e-12)
+
+
+def test_screw_laws_and_broadcasting(dtype):
+    tol = 1e-5 if dtype == jnp.float32 else 1e-12
+    a, b = jnp.asarray(A[0], dtype), jnp.asarray(B[0], dtype)
+    t = jnp.asarray([0.0, 0.5, 1.0, 2.0, -1.0], dtype)
+    T = P.interpolate(a, b, t)
+    assert T.shape == (5, 7) and T.dtype == dtype
+    d = P.difference(a, b)
+    _assert_pose_close(T[0], a, tol)
+    _assert_pose_close(T[2], b, tol)
+    _assert_pose_close(T[3], P.compose(d, b), 4 * tol)  # extrapolation continues the same screw
+    _assert_pose_close(T[4], P.compose(P.inverse(d), a), 4 * tol)  # t = −1: d⁻¹ a
+    _assert_pose_close(P.difference(T[0], T[1]), P.difference(T[1], T[2]), tol)  # constant twist
+    # shortest arc: b with its q negated gives the same curve
+    _assert_pose_close(P.interpolate(a, b * jnp.asarray([-1, -1, -1, -1, 1, 1, 1], dtype), t), T, tol)
+    assert P.interpolate(a, b, t, method="decoupled").shape == (5, 7)
+    same = P.interpolate(a, a, t)
+    _assert_pose_close(same, jnp.broadcast_to(a, (5, 7)), tol)
+    with pytest.raises(ValueError, match="jaxquat.pose.interpolate: method"):
+        P.interpolate(a, b, t, method="linear")
+
+
+def test_resample_against_scipy_and_piecewise(x64):
+    rng = np.random.default_rng(4)
+    times = np.sort(rng.uniform(0, 10, 6))
+    keys = _poses(rng, 6)
+    query = np.linspace(times[0] - 1, times[-1] + 1, 40)
+    got = P.resample(times, keys, query)
+    clamped = np.clip(query, times[0], times[-1])
+    slerp = Slerp(times, Rotation.from_quat(np.concatenate([keys[:, 1:4], keys[:, :1]], -1)))(clamped).as_quat()
+    assert_quat_close(got[:, :4], np.concatenate([slerp[:, 3:], slerp[:, :3]], -1), 1e-12)
+    assert_close(got[:, 4:], np.stack([np.interp(query, times, keys[:, k]) for k in range(4, 7)], -1), 1e-12)
+    # screw: segment by segment, the oracle above; batched trajectories broadcast
+    i = np.clip(np.searchsorted(times, query, side="right") - 1, 0, 4)
+    u = (query - times[i]) / (times[i + 1] - times[i])
+    screw = P.resample(times, np.stack([keys, keys]), query, method="screw", outside="extrapolate")
+    assert screw.shape == (2, 40, 7)
+    _assert_pose_close(screw[1], _screw_oracle(keys[i], keys[i + 1], u), 1e-12)
+    with pytest.raises(ValueError, match=r"jaxquat\.pose\.resample: need"):
+        P.resample(times[:5], keys, query)
+    with pytest.raises(ValueError, match=r"jaxquat\.pose\.resample: `poses`"):
+        P.resample(times, keys[:, :6], query)
+
+
+def test_pose_losses_against_scipy(x64):
+    coords = (_scipy(B) * _scipy(A).inv()).as_exp_coords()
+    wr, wt = 2.0, 0.5
+    expected = wr * np.sum(coords[:, :3] ** 2, -1) + wt * np.sum(coords[:, 3:] ** 2, -1)
+    L = jq.losses
+    assert_close(L.pose_geodesic_squared(A, B, rotation_weight=wr, translation_weight=wt), expected, 1e-10)
+    assert_close(L.pose_geodesic(A, B, rotation_weight=wr, translation_weight=wt), np.sqrt(expected), 1e-10)
+    pts = RNG.normal(size=(50, 8, 3))
+    qa, ta = P.to_parts(A)
+    qb, tb = P.to_parts(B)
+    assert_close(L.pose_point_transfer(A, B, pts), L.point_transfer(qa, ta, qb, tb, pts), 1e-12)
+
+
+def test_pose_losses_exact_at_a_perfect_match_under_jit(dtype):
+    """Zero gradient (both losses) and the exact Hessian (squared) at a == b, with XLA's FMAs."""
+    L = jq.losses
+    T = jnp.asarray(_poses(np.random.default_rng(5), 20), dtype)
+    for loss in (L.pose_geodesic, L.pose_geodesic_squared):
+        g = jax.jit(jax.grad(lambda a, b: jnp.sum(loss(a, b)), argnums=(0, 1)))(T, T)
+        assert np.array_equal(np.asarray(g[0]), np.zeros((20, 7))) and np.array_equal(np.asarray(g[1]), np.zeros((20, 7)))
+    # Hessian in the twist chart of the prediction: exactly 2 diag(wr, wr, wr, wt, wt, wt). Smooth,
+    # so FMA rounding cannot change it: run op by op (compiling this second-order program is slow).
+    chart = lambda xi, b: L.pose_geodesic_squared(P.compose(P.exp(xi), b), b, rotation_weight=3.0, translation_weight=0.5)
+    with jax.disable_jit():
+        h = jax.vmap(jax.hessian(chart))(jnp.zeros((20, 6), dtype), T)
+    tol = 1e-4 if dtype == jnp.float32 else 1e-10
+    assert_close(h, np.broadcast_to(np.diag([6.0, 6, 6, 1, 1, 1]), (20, 6, 6)), tol)
+
+
+def test_fit_result_pose():
+    rng = np.random.default_rng(6)
+    src = jnp.asarray(rng.normal(size=(3, 30, 3)), jnp.float32)
+    truth = P.random(jax.random.key(3), 3, translation_scale=5.0)
+    tgt = P.apply(truth[:, None, :], src)
+    res = jq.fit.pose(src, tgt)
+    assert res.pose.shape == (3, 7) and res.pose.dtype == jnp.float32
+    assert_close(P.apply(res.pose[:, None, :], src), tgt, 1e-4)
+    res_s = jq.fit.pose(src, 2.0 * tgt, scale=True)
+    assert_close(P.apply(res_s.pose[:, None, :], res_s.scale[:, None, None] * src), 2.0 * tgt, 2e-4)
+
+
+def test_manifold_pose_leaves():
+    """Tangent gradient = derivative through the twist chart; Adam reaches fit.pose's closed form."""
+    import optax
+
+    rng = np.random.default_rng(7)
+    src = jnp.asarray(rng.normal(size=(40, 3)), jnp.float32)
+    truth = P.from_parts(jq.from_axis_angle([0.2, -0.4, 1.0], 2.5), [1.0, -2.0, 0.5])
+    tgt = P.apply(truth, src) + 0.01 * jnp.asarray(rng.normal(size=(40, 3)), jnp.float32)
+    loss = lambda p: jnp.mean(jnp.sum((P.apply(p["T"], src) + p["b"][None] - tgt) ** 2, -1))
+    params = {"T": P.identity(dtype=jnp.float32), "b": jnp.zeros(3, jnp.float32)}
+    mask = {"T": "pose", "b": False}  # a pose leaf beside a Euclidean one
+    T0 = P.from_parts(jq.from_axis_angle([1.0, 0.0, 0.0], 0.7), [0.3, 0.2, 0.1])
+    g = jq.manifold.project(jax.grad(loss)({"T": T0, "b": params["b"]}), {"T": T0, "b": params["b"]}, mask)
+    chart = jax.grad(lambda xi: loss({"T": P.compose(P.exp(xi), T0), "b": params["b"]}))(jnp.zeros(6, jnp.float32))
+    assert g["T"].shape == (6,)
+    assert_close(g["T"], chart, 1e-5)
+    retracted = jq.manifold.retract(T0, jnp.ones(6, jnp.float32) * 0.1, "pose")
+    assert_close(retracted, P.compose(P.exp(jnp.full(6, 0.1, jnp.float32)), T0), 1e-6)
+    params = {"T": P.identity(dtype=jnp.float32)}
+    opt = jq.manifold.riemannian(optax.adam(0.05), mask={"T": "pose"})
+    loss = lambda p: jnp.mean(jnp.sum((P.apply(p["T"], src) - tgt) ** 2, -1))
+    state = opt.init(params)
+
+    @jax.jit
+    def step(params, state):
+        updates, state = opt.update(jax.grad(loss)(params), state, params)
+        return optax.apply_updates(params, updates), state
+
+    for _ in range(400):
+        params, state = step(params, state)
+    closed = jq.fit.pose(src, tgt).pose
+    _assert_pose_close(params["T"], closed, 2e-3)
+    assert abs(float(jq.norm(params["T"][:4])) - 1.0) < 1e-6
+    with pytest.raises(ValueError, match="jaxquat.manifold.project: a leaf marked as a pose"):
+        jq.manifold.project(jnp.zeros(4), jnp.zeros(4), "pose")
