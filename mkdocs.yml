@@ -17,6 +17,7 @@ nav:
       - Losses: api/losses.md
       - Manifold optimisation: api/manifold.md
       - Fitting: api/fit.md
+      - Rigid poses: api/pose.md
       - Trajectory files: api/io.md
 plugins:
   - search

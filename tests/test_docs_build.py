@@ -19,6 +19,7 @@ def test_every_public_function_is_in_the_reference():
     documented = set(re.findall(r"^::: (jaxquat[\w.]*)", pages, flags=re.M))
     public = _public(jq, "jaxquat") - {"jaxquat.fit", "jaxquat.losses", "jaxquat.manifold"}
     public |= _public(jq.fit, "jaxquat.fit") - {"jaxquat.fit.SOLVERS", "jaxquat.fit.LOSSES"}
+    public |= _public(jq.pose, "jaxquat.pose")
     whole_modules = {"jaxquat.losses", "jaxquat.manifold"} & documented
     missing = {n for n in public if n not in documented} - {n for n in public if n.rsplit(".", 1)[0] in whole_modules}
     assert not missing, f"public functions missing from docs/: {sorted(missing)}"
