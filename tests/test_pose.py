@@ -297,3 +297,13 @@ def test_manifold_pose_leaves():
     assert abs(float(jq.norm(params["T"][:4])) - 1.0) < 1e-6
     with pytest.raises(ValueError, match="jaxquat.manifold.project: a leaf marked as a pose"):
         jq.manifold.project(jnp.zeros(4), jnp.zeros(4), "pose")
+
+
+def test_zero_and_nan_quaternion_give_nan():
+    """Policy: NaN wherever a rotation is needed, never a finite wrong value."""
+    zero = jnp.array([0.0, 0, 0, 0, 1.0, 2.0, 3.0])
+    nan = jnp.array([jnp.nan, 0, 0, 0, 1.0, 2.0, 3.0])
+    for T in (zero, nan):
+        for out in (P.apply(T, jnp.ones((2, 3))), P.inverse(T), P.log(T), P.to_matrix(T)[:3, :3],
+                    P.difference(T, P.identity()), P.from_dual_quaternion(jnp.concatenate([T[:4], T[:4]]))[4:]):
+            assert np.all(np.isnan(np.asarray(out))), out
