@@ -241,13 +241,14 @@ def test_pose_losses_exact_at_a_perfect_match_under_jit(dtype):
     for loss in (L.pose_geodesic, L.pose_geodesic_squared):
         g = jax.jit(jax.grad(lambda a, b: jnp.sum(loss(a, b)), argnums=(0, 1)))(T, T)
         assert np.array_equal(np.asarray(g[0]), np.zeros((20, 7))) and np.array_equal(np.asarray(g[1]), np.zeros((20, 7)))
+    if dtype != jnp.float64:
+        return  # float32 second derivatives at ξ = 0 are checked against float64 in test_pose_grads
     # Hessian in the twist chart of the prediction: exactly 2 diag(wr, wr, wr, wt, wt, wt). Smooth,
     # so FMA rounding cannot change it: run op by op (compiling this second-order program is slow).
     chart = lambda xi, b: L.pose_geodesic_squared(P.compose(P.exp(xi), b), b, rotation_weight=3.0, translation_weight=0.5)
     with jax.disable_jit():
         h = jax.vmap(jax.hessian(chart))(jnp.zeros((20, 6), dtype), T)
-    tol = 1e-4 if dtype == jnp.float32 else 1e-10
-    assert_close(h, np.broadcast_to(np.diag([6.0, 6, 6, 1, 1, 1]), (20, 6, 6)), tol)
+    assert_close(h, np.broadcast_to(np.diag([6.0, 6, 6, 1, 1, 1]), (20, 6, 6)), 1e-10)
 
 
 def test_fit_result_pose():
