@@ -150,26 +150,28 @@ def _ape_errors(est, ref, relation):
     return _relation(relation, d, a + b, te - tr)
 
 
+def _pairs(x, delta):
+    """`(x_i, x_j)` for every pair `j = i + delta`, along the pose axis -2."""
+    return x[..., :-delta, :], x[..., delta:, :]
+
+
 @functools.partial(jax.jit, static_argnames=("delta", "relation"))
 def _rpe_errors(est, ref, delta, relation):
     p, q, e = _unit_and_difference(est[..., :4], ref[..., :4])
-    pi, pj, qi, qj, ei, ej = (x[..., :-delta, :] if k % 2 == 0 else x[..., delta:, :]
-                              for k, x in enumerate((p, p, q, q, e, e)))
-    # Relative rotations p_i* p_j and q_i* q_j; their difference expanded so that it is exact.
+    (pi, pj), (qi, qj), (ei, ej) = _pairs(p, delta), _pairs(q, delta), _pairs(e, delta)
+    # Relative rotations p_i* p_j and q_i* q_j; their difference expanded so that it is exact:
+    # p_i* p_j − q_i* q_j = (p_i − q_i)* p_j + q_i* (p_j − q_j).
     rel_p, rel_q = multiply(conjugate(pi), pj), multiply(conjugate(qi), qj)
     d = multiply(conjugate(ei), pj) + multiply(conjugate(qi), ej)
     # Relative translations R(p_i)ᵀ (t_j − t_i): positions differenced first, then rotated, which
-    # keeps float32 accurate for trajectories far from the origin (a kilometre-long drive).
-    te, tr = est[..., 4:], ref[..., 4:]
-    step_e, step_r = te[..., delta:, :] - te[..., :-delta, :], tr[..., delta:, :] - tr[..., :-delta, :]
-    u = _relative_translation_difference(pi, qi, ei, step_e, step_r)
-    # ‖R(q_rel)ᵀ u‖ = ‖u‖: the rotation of the reference step does not change the norms.
+    # keeps float32 accurate far from the origin (pose.compose(pose.inverse(P_i), P_j) would
+    # subtract two rotated 500 m vectors). Their difference, exact at est == ref:
+    # R(p_i)ᵀ s_e − R(q_i)ᵀ s_r = R(p_i)ᵀ (s_e − s_r) + (R(p_i)ᵀ − R(q_i)ᵀ) s_r.
+    (tei, tej), (tri, trj) = _pairs(est[..., 4:], delta), _pairs(ref[..., 4:], delta)
+    step_e, step_r = tej - tei, trj - tri
+    u = rotate(conjugate(pi), step_e - step_r) + _rotate_back_difference(pi, qi, ei, step_r)
+    # E_ij = [R(q_rel)ᵀ R(p_rel), R(q_rel)ᵀ u]: the outer rotation changes no norm.
     return _relation(relation, d, rel_p + rel_q, u)
-
-
-def _relative_translation_difference(pi, qi, ei, step_e, step_r):
-    """`R(p_i)ᵀ step_e − R(q_i)ᵀ step_r`, exactly 0 wherever est == ref."""
-    return rotate(conjugate(pi), step_e - step_r) + _rotate_back_difference(pi, qi, ei, step_r)
 
 
 # --- alignment ---------------------------------------------------------------------------------
