@@ -23,8 +23,9 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
+from _harness import fmt_ms, machine, print_table, time_jax  # noqa: E402
+
 import jaxquat as jq  # noqa: E402
-from _harness import fmt_ms, machine, median_seconds, print_table, time_jax  # noqa: E402
 
 
 def make_drive(n, seed=0):
@@ -45,8 +46,11 @@ def make_drive(n, seed=0):
 def evo_cases():
     from evo.core import metrics as m
 
-    rel = {"translation": m.PoseRelation.translation_part, "rotation_angle": m.PoseRelation.rotation_angle_rad,
-           "full": m.PoseRelation.full_transformation}
+    rel = {
+        "translation": m.PoseRelation.translation_part,
+        "rotation_angle": m.PoseRelation.rotation_angle_rad,
+        "full": m.PoseRelation.full_transformation,
+    }
 
     def ape(relation, align):
         def run(e, r):
@@ -56,6 +60,7 @@ def evo_cases():
             metric = m.APE(rel[relation])
             metric.process_data((r, e))
             return metric.error
+
         return run
 
     def rpe(relation, delta):
@@ -63,14 +68,22 @@ def evo_cases():
             metric = m.RPE(rel[relation], delta=delta, all_pairs=True)
             metric.process_data((r, e))
             return metric.error
+
         return run
 
     return ape, rpe
 
 
-CASES = [("ape", "translation", None), ("ape", "rotation_angle", None), ("ape", "full", None),
-         ("ape", "translation", "se3"), ("ape", "full", "sim3"),
-         ("rpe", "translation", 1), ("rpe", "rotation_angle", 1), ("rpe", "full", 10)]
+CASES = [
+    ("ape", "translation", None),
+    ("ape", "rotation_angle", None),
+    ("ape", "full", None),
+    ("ape", "translation", "se3"),
+    ("ape", "full", "sim3"),
+    ("rpe", "translation", 1),
+    ("rpe", "rotation_angle", 1),
+    ("rpe", "full", 10),
+]
 
 
 def run(n, budget, skip_evo):
@@ -78,7 +91,9 @@ def run(n, budget, skip_evo):
 
     ref, est = make_drive(n)
     jref, jest = jnp.asarray(ref), jnp.asarray(est)
-    paths = tuple(PosePath3D(positions_xyz=x[:, 4:], orientations_quat_wxyz=x[:, :4]) for x in (est, ref))
+    paths = tuple(
+        PosePath3D(positions_xyz=x[:, 4:], orientations_quat_wxyz=x[:, :4]) for x in (est, ref)
+    )
     for p in paths:
         _ = p.poses_se3  # build evo's matrices outside the timed calls
     evo_ape, evo_rpe = evo_cases()
@@ -100,15 +115,28 @@ def run(n, budget, skip_evo):
         reference = theirs(*paths)
         evo_s = time.perf_counter() - t0  # one call: evo takes seconds at 10^5
         diff = float(np.max(np.abs(np.asarray(ours(jest, jref)) - reference)))
-        rows.append([label, fmt_ms(ms), f"{compile_s:.2f}", fmt_ms(evo_s), f"{evo_s / ms:.0f}×", f"{diff:.1e}"])
+        rows.append(
+            [
+                label,
+                fmt_ms(ms),
+                f"{compile_s:.2f}",
+                fmt_ms(evo_s),
+                f"{evo_s / ms:.0f}×",
+                f"{diff:.1e}",
+            ]
+        )
     print(f"\nN = {n} poses, float64, {machine()}")
     print_table(["metric", "jaxquat ms", "compile s", "evo ms", "speed-up", "max |Δ| to evo"], rows)
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--n", type=int, default=100_000)
-    parser.add_argument("--budget", type=float, default=2.0, help="seconds of repeats per jaxquat case")
+    parser.add_argument(
+        "--budget", type=float, default=2.0, help="seconds of repeats per jaxquat case"
+    )
     parser.add_argument("--skip-evo", action="store_true")
     args = parser.parse_args()
     run(args.n, args.budget, args.skip_evo)

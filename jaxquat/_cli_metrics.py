@@ -21,33 +21,72 @@ RELATION_TITLES = {
     "rotation_angle": "rotation angle in radians (rad)",
     "full": "full transformation (unit-less)",
 }
-_ALIGN_TITLES = {None: "(not aligned)", "se3": "(with SE(3) Umeyama alignment)",
-                 "sim3": "(with Sim(3) Umeyama alignment)"}
+_ALIGN_TITLES = {
+    None: "(not aligned)",
+    "se3": "(with SE(3) Umeyama alignment)",
+    "sim3": "(with Sim(3) Umeyama alignment)",
+}
 NO_CACHE_ENV = "JAXQUAT_NO_COMPILATION_CACHE"
 
 
 def add_parsers(sub) -> None:
     """Register the `ape` and `rpe` verbs on an argparse subparsers object."""
-    for verb, text in (("ape", "absolute pose error of an estimate against ground truth (evo_ape)"),
-                       ("rpe", "relative pose error over all pairs DELTA frames apart (evo_rpe --all_pairs)")):
+    for verb, text in (
+        ("ape", "absolute pose error of an estimate against ground truth (evo_ape)"),
+        ("rpe", "relative pose error over all pairs DELTA frames apart (evo_rpe --all_pairs)"),
+    ):
         p = sub.add_parser(verb, help=text, description=text + ". Prints evo's statistics table.")
         p.add_argument("est", help="estimated trajectory file")
         p.add_argument("gt", help="ground-truth (reference) trajectory file")
         if verb == "rpe":
-            p.add_argument("--delta", type=int, default=1, help="frame distance of the pairs (default 1)")
-        p.add_argument("--relation", choices=list(RELATION_TITLES), default="translation",
-                       help="translation (m, default), rotation_angle (rad) or full (‖E − I‖ of the 4×4 error)")
-        p.add_argument("--align", action="store_true", help="Umeyama SE(3) alignment of est to gt first (evo's -a)")
-        p.add_argument("--scale", action="store_true", help="with --align: also correct the scale, Sim(3) (evo's -as)")
-        p.add_argument("--format", choices=["tum", "csv", "kitti"], default="tum",
-                       help="tum/csv: timestamp tx ty tz qx qy qz qw, associated by timestamp; "
-                            "kitti: 12 numbers (3×4 [R|t]) per row, associated by index")
-        p.add_argument("--max-diff", type=float, default=0.01, help="max timestamp difference, s (default 0.01)")
-        p.add_argument("--offset", type=float, default=0.0, help="time offset added to GT stamps, s")
-        p.add_argument("--plot", metavar="PNG", help="write a plot: top view coloured by error, error over time")
-        p.add_argument("--save", metavar="JSON", help="write the statistics and per-pose errors as JSON")
-        p.add_argument("--no-cache", action="store_true",
-                       help=f"do not use the persistent compilation cache (also: {NO_CACHE_ENV}=1)")
+            p.add_argument(
+                "--delta", type=int, default=1, help="frame distance of the pairs (default 1)"
+            )
+        p.add_argument(
+            "--relation",
+            choices=list(RELATION_TITLES),
+            default="translation",
+            help="translation (m, default), rotation_angle (rad) or full (‖E − I‖ of the 4×4)",
+        )
+        p.add_argument(
+            "--align",
+            action="store_true",
+            help="Umeyama SE(3) alignment of est to gt first (evo's -a)",
+        )
+        p.add_argument(
+            "--scale",
+            action="store_true",
+            help="with --align: also correct the scale, Sim(3) (evo's -as)",
+        )
+        p.add_argument(
+            "--format",
+            choices=["tum", "csv", "kitti"],
+            default="tum",
+            help="tum/csv: timestamp tx ty tz qx qy qz qw, associated by timestamp; "
+            "kitti: 12 numbers (3×4 [R|t]) per row, associated by index",
+        )
+        p.add_argument(
+            "--max-diff",
+            type=float,
+            default=0.01,
+            help="max timestamp difference, s (default 0.01)",
+        )
+        p.add_argument(
+            "--offset", type=float, default=0.0, help="time offset added to GT stamps, s"
+        )
+        p.add_argument(
+            "--plot",
+            metavar="PNG",
+            help="write a plot: top view coloured by error, error over time",
+        )
+        p.add_argument(
+            "--save", metavar="JSON", help="write the statistics and per-pose errors as JSON"
+        )
+        p.add_argument(
+            "--no-cache",
+            action="store_true",
+            help=f"do not use the persistent compilation cache (also: {NO_CACHE_ENV}=1)",
+        )
 
 
 def compilation_cache_dir(no_cache: bool = False, environ=None) -> Path | None:
@@ -69,13 +108,17 @@ def _enable_cache(path: Path | None) -> None:
     if path is None or jax.config.jax_compilation_cache_dir:  # off, or the user configured one
         return
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # our programs compile fast
+    jax.config.update(
+        "jax_persistent_cache_min_compile_time_secs", 0.0
+    )  # our programs compile fast
 
 
 def run(args, print_=print) -> dict:
     """Run the `ape`/`rpe` verb from parsed arguments; returns what `--save` writes."""
     if args.scale and not args.align:
-        raise ValueError("--scale needs --align (a Sim(3) alignment); evo's scale-only correction is not offered")
+        raise ValueError(
+            "--scale needs --align (a Sim(3) alignment); evo's scale-only correction is not offered"
+        )
     _enable_cache(compilation_cache_dir(args.no_cache))
     return _evaluate(args, print_)
 
@@ -86,12 +129,20 @@ def _evaluate(args, print_):
 
     est, ref, times, label = _load_pair(args, print_)
     align = ("sim3" if args.scale else "se3") if args.align else None
-    out = {"command": args.command, "est": str(args.est), "gt": str(args.gt), "relation": args.relation,
-           "align": align}
+    out = {
+        "command": args.command,
+        "est": str(args.est),
+        "gt": str(args.gt),
+        "relation": args.relation,
+        "align": align,
+    }
     if align:
         est, fit = jq.metrics.align_trajectory(est, ref, scale=align == "sim3")
-        out["alignment"] = {"quaternion": np.asarray(fit.quaternion).tolist(),
-                            "translation": np.asarray(fit.translation).tolist(), "scale": float(fit.scale)}
+        out["alignment"] = {
+            "quaternion": np.asarray(fit.quaternion).tolist(),
+            "translation": np.asarray(fit.translation).tolist(),
+            "scale": float(fit.scale),
+        }
         if bool(fit.degenerate):
             raise ValueError("the estimated positions lie on a line: the alignment is undetermined")
     if args.command == "ape":
@@ -99,33 +150,49 @@ def _evaluate(args, print_):
         title = f"APE w.r.t. {RELATION_TITLES[args.relation]}"
     else:
         errors = jq.metrics.rpe(est, ref, delta=args.delta, relation=args.relation)
-        at = np.arange(args.delta, len(ref))  # each pair (i, i + delta) is reported at i + delta, as evo
-        title = f"RPE w.r.t. {RELATION_TITLES[args.relation]}\nfor delta = {args.delta} (frames) using all pairs"
+        at = np.arange(
+            args.delta, len(ref)
+        )  # each pair (i, i + delta) is reported at i + delta, as evo
+        title = f"RPE w.r.t. {RELATION_TITLES[args.relation]}\n"
+        title += f"for delta = {args.delta} (frames) using all pairs"
         out["delta"] = args.delta
     stats = {k: float(v) for k, v in jq.metrics.stats(errors).items()}
     title += "\n" + _ALIGN_TITLES[align]
     print_(title + "\n")
-    for name, value in sorted(stats.items()):  # evo's table: sorted names, right-aligned, 6 decimals
+    for name, value in sorted(
+        stats.items()
+    ):  # evo's table: sorted names, right-aligned, 6 decimals
         print_(f"{name:>10}\t{value:.6f}")
     out.update(stats=stats, errors=np.asarray(errors).tolist(), **{label: times[at].tolist()})
     if args.save:
         Path(args.save).write_text(json.dumps(out, indent=1) + "\n")
     if args.plot:
-        _plot(args.plot, title, np.asarray(ref)[:, 4:], np.asarray(est)[:, 4:], at, times[at], label,
-              np.asarray(errors), stats)
+        _plot(
+            args.plot,
+            title,
+            np.asarray(ref)[:, 4:],
+            np.asarray(est)[:, 4:],
+            at,
+            times[at],
+            label,
+            np.asarray(errors),
+            stats,
+        )
     return out
 
 
 def _load_pair(args, print_):
-    """`(est (N, 7), ref (N, 7), times (N,), label)` associated by stamp (tum, csv) or index (kitti)."""
+    """`(est (N, 7), ref (N, 7), times (N,), label)`, associated by stamp (tum, csv) or index."""
     from ._kitti_io import read_kitti
     from ._trajectory_io import associate, read_trajectory
 
     if args.format == "kitti":
         (_, p_est, q_est), (t, p_gt, q_gt) = read_kitti(args.est), read_kitti(args.gt)
         if len(p_est) != len(p_gt):
-            raise ValueError(f"KITTI files are associated by index and must have as many poses: "
-                             f"{args.est} has {len(p_est)}, {args.gt} has {len(p_gt)}")
+            raise ValueError(
+                f"KITTI files are associated by index and must have as many poses: "
+                f"{args.est} has {len(p_est)}, {args.gt} has {len(p_gt)}"
+            )
         i = j = np.arange(len(p_gt))
         label = "index"
     else:
@@ -133,7 +200,10 @@ def _load_pair(args, print_):
         t, p_gt, q_gt = read_trajectory(args.gt, args.format)
         i, j = associate(t_est, t, args.max_diff, args.offset)
         if len(i) < 2:
-            raise ValueError(f"only {len(i)} poses matched within {args.max_diff} s: check --max-diff and --offset")
+            raise ValueError(
+                f"only {len(i)} poses matched within {args.max_diff} s: "
+                "check --max-diff and --offset"
+            )
         print_(f"matched {len(i)} of {len(t_est)} poses (max time difference {args.max_diff} s)")
         label = "timestamps"
     est = np.concatenate([q_est[i], p_est[i]], axis=1)
@@ -142,8 +212,8 @@ def _load_pair(args, print_):
 
 
 def _plot(path, title, ref_xyz, est_xyz, at, times, label, errors, stats):
-    """evo-style figure: the top view (x, y) with the estimate coloured by error, and the error over
-    time with its rmse, mean, median and a ±std band. Drawn on a bare Agg canvas: no pyplot state."""
+    """evo-style figure: the top view (x, y) with the estimate coloured by error, and the error
+    over time with its rmse, mean, median and a ±std band. A bare Agg canvas: no pyplot state."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import LineCollection
     from matplotlib.figure import Figure
@@ -158,14 +228,30 @@ def _plot(path, title, ref_xyz, est_xyz, at, times, label, errors, stats):
     lines.set_array(errors[:-1] if len(errors) > 1 else errors)
     top.add_collection(lines)
     top.autoscale()
-    top.set(aspect="equal", xlabel="x (m)", ylabel="y (m)", title="estimate coloured by error (top view)")
+    top.set(
+        aspect="equal",
+        xlabel="x (m)",
+        ylabel="y (m)",
+        title="estimate coloured by error (top view)",
+    )
     top.legend(loc="best")
     fig.colorbar(lines, ax=top, label=title.splitlines()[0])
     times = times - times[0] if label == "timestamps" else times
     over_time.plot(times, errors, color="0.3", lw=1, label="error")
     for name, style in (("rmse", "-"), ("median", ":"), ("mean", "--")):
-        over_time.axhline(stats[name], ls=style, color={"rmse": "C0", "median": "C1", "mean": "C2"}[name], label=name)
-    over_time.axhspan(stats["mean"] - stats["std"], stats["mean"] + stats["std"], color="C2", alpha=0.15, label="std")
+        over_time.axhline(
+            stats[name],
+            ls=style,
+            color={"rmse": "C0", "median": "C1", "mean": "C2"}[name],
+            label=name,
+        )
+    over_time.axhspan(
+        stats["mean"] - stats["std"],
+        stats["mean"] + stats["std"],
+        color="C2",
+        alpha=0.15,
+        label="std",
+    )
     over_time.set(xlabel="t − t₀ (s)" if label == "timestamps" else "index", ylabel="error")
     over_time.set_title(title, fontsize="medium")
     over_time.legend(loc="best")

@@ -28,7 +28,9 @@ def read_kitti(path):
     Examples:
         >>> import tempfile, pathlib, jaxquat as jq
         >>> path = pathlib.Path(tempfile.mkdtemp()) / "poses.txt"
-        >>> _ = path.write_text("1 0 0 0 0 1 0 0 0 0 1 0\\n1 0 0 1 0 1 0 0 0 0 1 0\\n0 -1 0 2 1 0 0 0 0 0 1 0\\n")
+        >>> rows = ["1 0 0 0 0 1 0 0 0 0 1 0", "1 0 0 1 0 1 0 0 0 0 1 0"]
+        >>> rows.append("0 -1 0 2 1 0 0 0 0 0 1 0")  # 90° about z, at x = 2
+        >>> _ = path.write_text("\\n".join(rows))
         >>> index, positions, quats = jq.io.read_kitti(path)
         >>> print(index, positions[2], quats[2].round(4))
         [0. 1. 2.] [2. 0. 0.] [0.7071 0.     0.     0.7071]
@@ -58,15 +60,18 @@ def _parse_row(path, number, text):
         bad = next(f for f in fields if not _is_float(f))
         raise TrajectoryFileError(f"{path}:{number}: not a number: {bad!r}") from None
     if len(values) != 12:
-        raise TrajectoryFileError(f"{path}:{number}: expected 12 values (a 3×4 pose matrix, row-major), "
-                                  f"got {len(values)}")
+        raise TrajectoryFileError(
+            f"{path}:{number}: expected 12 values (a 3×4 pose matrix, row-major), got {len(values)}"
+        )
     if not np.all(np.isfinite(values)):
         raise TrajectoryFileError(f"{path}:{number}: non-finite value")
     r = values.reshape(3, 4)[:, :3]
     off = np.abs(r.T @ r - np.eye(3)).max()
     if off > _ORTHONORMAL_TOL or np.linalg.det(r) <= 0:
-        raise TrajectoryFileError(f"{path}:{number}: the 3×3 block is not a rotation matrix "
-                                  f"(|RᵀR − I| = {off:.2g}, det = {np.linalg.det(r):.3g})")
+        raise TrajectoryFileError(
+            f"{path}:{number}: the 3×3 block is not a rotation matrix "
+            f"(|RᵀR − I| = {off:.2g}, det = {np.linalg.det(r):.3g})"
+        )
     return values
 
 

@@ -47,7 +47,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from . import fit as _fit, pose as _pose
+from . import fit as _fit
+from . import pose as _pose
 from ._algebra import conjugate, multiply, rotate
 from ._safe import atan2_nonneg
 from ._shapes import as_floats, batch_shape
@@ -71,20 +72,26 @@ def _trajectories(fn, est, ref, min_poses):
     est, ref = as_floats(est, ref)
     for name, x in (("est", est), ("ref", ref)):
         if x.ndim < 2 or x.shape[-1] != 7:
-            raise ValueError(f"jaxquat.metrics.{fn}: `{name}` must have shape (..., N, 7) "
-                             f"[w, x, y, z, tx, ty, tz], got shape {tuple(x.shape)}.")
+            raise ValueError(
+                f"jaxquat.metrics.{fn}: `{name}` must have shape (..., N, 7) "
+                f"[w, x, y, z, tx, ty, tz], got shape {tuple(x.shape)}."
+            )
     if est.shape[-2] != ref.shape[-2]:
-        raise ValueError(f"jaxquat.metrics.{fn}: `est` and `ref` must have the same number of poses N "
-                         f"(axis -2; associate them first), got {est.shape[-2]} and {ref.shape[-2]}.")
+        raise ValueError(
+            f"jaxquat.metrics.{fn}: `est` and `ref` must have the same number of poses N "
+            f"(axis -2; associate them first), got {est.shape[-2]} and {ref.shape[-2]}."
+        )
     if est.shape[-2] < min_poses:
-        raise ValueError(f"jaxquat.metrics.{fn}: needs at least {min_poses} poses, got N = {est.shape[-2]}.")
+        raise ValueError(
+            f"jaxquat.metrics.{fn}: needs at least {min_poses} poses, got N = {est.shape[-2]}."
+        )
     batch = batch_shape(f"metrics.{fn}", est=est.shape[:-2], ref=ref.shape[:-2])
     shape = batch + est.shape[-2:]
     return jnp.broadcast_to(est, shape), jnp.broadcast_to(ref, shape)
 
 
 def sqrt0(s):
-    """`sqrt(s)` with derivative 0 at `s = 0` (the cone's minimal-norm subgradient) and NaN kept NaN.
+    """`sqrt(s)`, derivative 0 at `s = 0` (the cone's minimal-norm subgradient), NaN kept NaN.
 
     (`jaxquat._safe.sqrt0` maps NaN to 0, which would score a NaN estimate as perfect.)
     """
@@ -122,7 +129,9 @@ def _rotate_back_difference(p, q, e, v):
     `vec(e* [0, v] p + q* [0, v] e)`.
     """
     v4 = _vec(v)
-    return (multiply(conjugate(e), multiply(v4, p)) + multiply(conjugate(q), multiply(v4, e)))[..., 1:]
+    return (multiply(conjugate(e), multiply(v4, p)) + multiply(conjugate(q), multiply(v4, e)))[
+        ..., 1:
+    ]
 
 
 # --- the relations ----------------------------------------------------------------------------
@@ -176,7 +185,7 @@ def _rpe_errors(est, ref, delta, relation):
 
 # --- alignment ---------------------------------------------------------------------------------
 def align_trajectory(est: ArrayLike, ref: ArrayLike, *, scale: bool = False):
-    """Umeyama alignment of `est` onto `ref`, as evo's `-a` (`scale=False`) and `-as` (`scale=True`).
+    """Umeyama alignment of `est` onto `ref`, as evo's `-a` (`scale=False`) or `-as` (`True`).
 
     Fits `ref_pos ≈ s R est_pos + t` to the positions with `jaxquat.fit.pose` (Horn's closed
     form, the same optimum as Umeyama's SVD), then maps every estimated pose as evo does: the
@@ -195,7 +204,8 @@ def align_trajectory(est: ArrayLike, ref: ArrayLike, *, scale: bool = False):
     Examples:
         >>> import jax, jax.numpy as jnp, jaxquat as jq
         >>> ref = jq.pose.random(jax.random.key(0), (10,))
-        >>> move = jq.pose.from_parts(jq.from_axis_angle([0.0, 0.0, 1.0], 0.5), jnp.array([1.0, 2.0, 3.0]))
+        >>> q = jq.from_axis_angle([0.0, 0.0, 1.0], 0.5)
+        >>> move = jq.pose.from_parts(q, jnp.array([1.0, 2.0, 3.0]))
         >>> aligned, fit = jq.metrics.align_trajectory(jq.pose.compose(move, ref), ref)
         >>> print(jnp.abs(aligned[:, 4:] - ref[:, 4:]).max() < 1e-5)
         True
@@ -209,13 +219,14 @@ def _align(est, ref, scale):
     result = _fit.pose(est[..., 4:], ref[..., 4:], scale=scale)
     q, t = est[..., :4] / jnp.sqrt(_sumsq(est[..., :4])), est[..., 4:]
     scaled = _pose.from_parts(q, result.scale[..., None, None] * t)
-    transform = _pose.from_parts(result.quaternion, result.translation)
-    aligned = _pose.compose(transform[..., None, :], scaled)
+    aligned = _pose.compose(result.pose[..., None, :], scaled)
     return jnp.where(result.degenerate[..., None, None], jnp.nan, aligned), result
 
 
 # --- public metrics ----------------------------------------------------------------------------
-def ape(est: ArrayLike, ref: ArrayLike, *, align: str | None = None, relation: str = "translation") -> Errors:
+def ape(
+    est: ArrayLike, ref: ArrayLike, *, align: str | None = None, relation: str = "translation"
+) -> Errors:
     """Absolute pose error per pose, `(..., N)`, with evo's semantics (`evo_ape`).
 
     The error pose is `E_i = ref_i⁻¹ est_i` (after aligning `est` if asked); the error is
@@ -256,7 +267,7 @@ def ape(est: ArrayLike, ref: ArrayLike, *, align: str | None = None, relation: s
 
 
 def rpe(est: ArrayLike, ref: ArrayLike, *, delta: int = 1, relation: str = "translation") -> Errors:
-    """Relative pose error over all pairs `delta` frames apart, `(..., N − delta)` (`evo_rpe --all_pairs`).
+    """Relative pose error of all pairs `delta` frames apart, `(..., N − delta)` (evo_rpe).
 
     For every `j = i + delta` the error pose is `E_ij = (ref_i⁻¹ ref_j)⁻¹ (est_i⁻¹ est_j)`, and the
     error its translation norm (`"translation"`), rotation angle (`"rotation_angle"`, radians) or
@@ -288,19 +299,23 @@ def rpe(est: ArrayLike, ref: ArrayLike, *, delta: int = 1, relation: str = "tran
         try:
             delta_int = operator.index(delta)
         except TypeError:
-            raise ValueError(f"jaxquat.metrics.rpe: `delta` must be a Python int (frames), got {delta!r}.") from None
+            raise ValueError(
+                f"jaxquat.metrics.rpe: `delta` must be a Python int (frames), got {delta!r}."
+            ) from None
         delta = delta_int
     if delta < 1:
         raise ValueError(f"jaxquat.metrics.rpe: `delta` must be ≥ 1, got {delta}.")
     est, ref = _trajectories("rpe", est, ref, 2)
     if delta >= est.shape[-2]:
-        raise ValueError(f"jaxquat.metrics.rpe: `delta` = {delta} must be less than the number of poses "
-                         f"N = {est.shape[-2]} (no pair is {delta} frames apart).")
+        raise ValueError(
+            f"jaxquat.metrics.rpe: `delta` = {delta} must be less than the number of poses "
+            f"N = {est.shape[-2]} (no pair is {delta} frames apart)."
+        )
     return _rpe_errors(est, ref, delta, relation)
 
 
 def stats(errors: ArrayLike) -> dict[str, Float[Array, "*batch"]]:
-    """evo's statistics of errors along the last axis: `rmse`, `mean`, `median`, `std`, `min`, `max`, `sse`.
+    """evo's statistics along the last axis: `rmse`, `mean`, `median`, `std`, `min`, `max`, `sse`.
 
     `rmse = sqrt(mean(e²))`, `sse = Σ e²`, `std` the population standard deviation (ddof 0, as
     NumPy's and evo's), `median` NumPy's (the mean of the two middle values for even counts).
@@ -324,7 +339,10 @@ def stats(errors: ArrayLike) -> dict[str, Float[Array, "*batch"]]:
     """
     (e,) = as_floats(errors)
     if e.ndim < 1 or e.shape[-1] == 0:
-        raise ValueError(f"jaxquat.metrics.stats: `errors` must have shape (..., M) with M ≥ 1, got shape {tuple(e.shape)}.")
+        raise ValueError(
+            "jaxquat.metrics.stats: `errors` must have shape (..., M) with M ≥ 1, "
+            f"got shape {tuple(e.shape)}."
+        )
     out = _stats(e)  # a jitted dict comes back with sorted keys: restore evo's order
     return {k: out[k] for k in STATISTICS}
 

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 from evo.core import metrics as evo_metrics
 from evo.tools import file_interface
+from helpers import assert_close
+from trajectories import kitti_drive, perturbed, tum_reference, write_kitti, write_tum
 
 import jaxquat as jq
-from helpers import assert_close
 from jaxquat.__main__ import main
 from jaxquat._cli_metrics import compilation_cache_dir
-from trajectories import kitti_drive, perturbed, tum_reference, write_kitti, write_tum
 
 STATS = ("max", "mean", "median", "min", "rmse", "sse", "std")  # evo prints them sorted
 
@@ -58,8 +58,20 @@ def _read_pose_file(path, fmt):
 def test_ape_prints_evo_table_and_saves_the_stats(files, tmp_path, capsys):
     folder, _, _ = files
     out_json = tmp_path / "ape.json"
-    code = main(["ape", str(folder / "est.txt"), str(folder / "gt.txt"), "--align", "--scale",
-                 "--relation", "full", "--save", str(out_json), "--no-cache"])
+    code = main(
+        [
+            "ape",
+            str(folder / "est.txt"),
+            str(folder / "gt.txt"),
+            "--align",
+            "--scale",
+            "--relation",
+            "full",
+            "--save",
+            str(out_json),
+            "--no-cache",
+        ]
+    )
     printed = capsys.readouterr().out
     assert code == 0
     assert "matched 300 of 300 poses" in printed
@@ -81,12 +93,35 @@ def test_ape_prints_evo_table_and_saves_the_stats(files, tmp_path, capsys):
 def test_rpe_on_kitti_files_matches_evo_and_plots(files, tmp_path, capsys):
     folder, _, _ = files
     png, out_json = tmp_path / "rpe.png", tmp_path / "rpe.json"
-    code = main(["rpe", str(folder / "kest.txt"), str(folder / "kgt.txt"), "--format", "kitti", "--delta", "5",
-                 "--relation", "rotation_angle", "--plot", str(png), "--save", str(out_json), "--no-cache"])
+    code = main(
+        [
+            "rpe",
+            str(folder / "kest.txt"),
+            str(folder / "kgt.txt"),
+            "--format",
+            "kitti",
+            "--delta",
+            "5",
+            "--relation",
+            "rotation_angle",
+            "--plot",
+            str(png),
+            "--save",
+            str(out_json),
+            "--no-cache",
+        ]
+    )
     printed = capsys.readouterr().out
-    assert code == 0 and "RPE w.r.t. rotation angle in radians (rad)\nfor delta = 5 (frames)" in printed
+    assert (
+        code == 0
+        and "RPE w.r.t. rotation angle in radians (rad)\nfor delta = 5 (frames)" in printed
+    )
     metric = evo_metrics.RPE(evo_metrics.PoseRelation.rotation_angle_rad, delta=5, all_pairs=True)
-    metric.process_data(tuple(file_interface.read_kitti_poses_file(str(folder / n)) for n in ("kgt.txt", "kest.txt")))
+    metric.process_data(
+        tuple(
+            file_interface.read_kitti_poses_file(str(folder / n)) for n in ("kgt.txt", "kest.txt")
+        )
+    )
     saved = json.loads(out_json.read_text())
     assert_close(saved["errors"], metric.error, atol=1e-9)
     assert saved["index"] == list(range(5, 200))  # pair (i, i + 5) is reported at i + 5, as evo
@@ -99,7 +134,19 @@ def test_rpe_on_kitti_files_matches_evo_and_plots(files, tmp_path, capsys):
 
 def test_csv_format_and_plain_ape(files, capsys):
     folder, est, ref = files
-    assert main(["ape", str(folder / "est.csv"), str(folder / "gt.csv"), "--format", "csv", "--no-cache"]) == 0
+    assert (
+        main(
+            [
+                "ape",
+                str(folder / "est.csv"),
+                str(folder / "gt.csv"),
+                "--format",
+                "csv",
+                "--no-cache",
+            ]
+        )
+        == 0
+    )
     table = _table(capsys.readouterr().out)
     with jax.enable_x64(True):
         rmse = float(jq.metrics.stats(jq.metrics.ape(est, ref))["rmse"])
@@ -109,10 +156,19 @@ def test_csv_format_and_plain_ape(files, capsys):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["rpe", "est.txt", "gt.txt", "--delta", "0"], r"jaxquat\.metrics\.rpe: `delta` must be ≥ 1"),
-        (["rpe", "est.txt", "gt.txt", "--delta", "300"], r"`delta` = 300 must be less than .* N = 300"),
+        (
+            ["rpe", "est.txt", "gt.txt", "--delta", "0"],
+            r"jaxquat\.metrics\.rpe: `delta` must be ≥ 1",
+        ),
+        (
+            ["rpe", "est.txt", "gt.txt", "--delta", "300"],
+            r"`delta` = 300 must be less than .* N = 300",
+        ),
         (["ape", "est.txt", "gt.txt", "--scale"], r"--scale needs --align"),
-        (["ape", "kest.txt", "kshort.txt", "--format", "kitti"], r"associated by index .* 200, .* 150"),
+        (
+            ["ape", "kest.txt", "kshort.txt", "--format", "kitti"],
+            r"associated by index .* 200, .* 150",
+        ),
         (["ape", "est.txt", "nope.txt"], r"nope\.txt: cannot read"),
         (["ape", "est.txt", "kgt.txt", "--format", "kitti"], r"est\.txt:\d+: expected 12 values"),
         (["ape", "est.txt", "gt.txt", "--offset", "50"], r"only 0 poses matched"),
@@ -137,7 +193,10 @@ def test_argparse_errors_exit_2(files, capsys):
 
 
 def test_cache_location_and_off_switch(tmp_path):
-    assert compilation_cache_dir(environ={"XDG_CACHE_HOME": str(tmp_path)}) == tmp_path / "jaxquat" / "jax"
+    assert (
+        compilation_cache_dir(environ={"XDG_CACHE_HOME": str(tmp_path)})
+        == tmp_path / "jaxquat" / "jax"
+    )
     home = compilation_cache_dir(environ={})
     assert home.parts[-3:] == (".cache", "jaxquat", "jax")
     assert compilation_cache_dir(no_cache=True, environ={}) is None
@@ -151,8 +210,21 @@ def test_the_command_line_fills_the_compilation_cache(files, tmp_path):
     folder, _, _ = files
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path)}
     env.pop("JAXQUAT_NO_COMPILATION_CACHE", None)
-    run = subprocess.run([sys.executable, "-m", "jaxquat", "ape", str(folder / "est.txt"), str(folder / "gt.txt"),
-                          "--align"], capture_output=True, text=True, timeout=300, env=env)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "jaxquat",
+            "ape",
+            str(folder / "est.txt"),
+            str(folder / "gt.txt"),
+            "--align",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert run.returncode == 0, run.stderr
     assert "rmse" in run.stdout
     cached = list((tmp_path / "jaxquat" / "jax").iterdir())

@@ -14,11 +14,11 @@ import pytest
 from evo.core import metrics as evo_metrics
 from evo.core.trajectory import PosePath3D
 from evo.tools import file_interface
+from helpers import assert_close
 from jax.test_util import check_grads
+from trajectories import kitti_drive, perturbed, tum_reference, write_kitti
 
 import jaxquat as jq
-from helpers import assert_close
-from trajectories import kitti_drive, perturbed, tum_reference, write_kitti
 
 RELATIONS = {
     "translation": evo_metrics.PoseRelation.translation_part,
@@ -73,7 +73,9 @@ def test_ape_matches_evo_on_tum(x64, tum, align):
         assert_close(ours, theirs, atol=1e-9)
         _assert_stats(jq.metrics.stats(ours), theirs_stats, atol=1e-9)
     # alignment matters here: the estimate is rotated, moved and scaled by 1.3
-    assert float(jnp.mean(jq.metrics.ape(est, ref))) > 10 * float(jnp.mean(jq.metrics.ape(est, ref, align="sim3")))
+    assert float(jnp.mean(jq.metrics.ape(est, ref))) > 10 * float(
+        jnp.mean(jq.metrics.ape(est, ref, align="sim3"))
+    )
 
 
 def test_rpe_matches_evo_on_tum(x64, tum):
@@ -99,7 +101,9 @@ def kitti(tmp_path_factory):
         index, positions, quats = jq.io.read_kitti(folder / name)
         assert np.array_equal(index, np.arange(len(ref)))
         ours.append(np.concatenate([quats, positions], axis=1))
-    paths = tuple(file_interface.read_kitti_poses_file(str(folder / n)) for n in ("est.txt", "gt.txt"))
+    paths = tuple(
+        file_interface.read_kitti_poses_file(str(folder / n)) for n in ("est.txt", "gt.txt")
+    )
     return ours[0], ours[1], paths
 
 
@@ -126,7 +130,9 @@ def test_kitti_drive_matches_evo_and_float32_stays_sensible(kitti):
     with jax.enable_x64(True):
         results64 = {}
         for kind, arg, relation in cases:
-            theirs = (evo_ape if kind == "ape" else evo_rpe)(None, None, arg, relation, paths=paths)[0]
+            theirs = (evo_ape if kind == "ape" else evo_rpe)(
+                None, None, arg, relation, paths=paths
+            )[0]
             results64[kind, arg, relation] = got = np.asarray(ours(kind, arg, relation, est, ref))
             assert_close(got, theirs, atol=1e-9, rtol=1e-12)
     # float32: the inputs alone are rounded to 2^-24 relative, up to 3e-5 m for coordinates near
@@ -147,23 +153,31 @@ def test_leading_axes_broadcast_and_match_one_by_one(x64, tum):
     est, ref = tum
     est, ref = est[:60], ref[:60]
     batch = np.stack([est, perturbed(ref, seed=1), perturbed(ref, seed=2, scale=0.7)])
-    for fn, kw in ((jq.metrics.ape, {"align": "sim3"}), (jq.metrics.ape, {"relation": "full"}),
-                   (jq.metrics.rpe, {"delta": 3, "relation": "rotation_angle"})):
+    for fn, kw in (
+        (jq.metrics.ape, {"align": "sim3"}),
+        (jq.metrics.ape, {"relation": "full"}),
+        (jq.metrics.rpe, {"delta": 3, "relation": "rotation_angle"}),
+    ):
         together = fn(batch, ref, **kw)
         assert together.shape == (3, 60 - kw.get("delta", 0))
         for k in range(3):
             assert_close(together[k], fn(batch[k], ref, **kw), atol=1e-13)
         if "align" not in kw:  # (vmap of the fit compiles it once more: covered by fit's own tests)
             assert_close(jax.vmap(lambda e: fn(e, ref, **kw))(batch), together, atol=1e-13)
-    s = jq.metrics.stats(jq.metrics.ape(batch[:, None], np.stack([ref, ref])))  # (3, 1) × (2,) → (3, 2)
+    s = jq.metrics.stats(
+        jq.metrics.ape(batch[:, None], np.stack([ref, ref]))
+    )  # (3, 1) × (2,) → (3, 2)
     assert s["rmse"].shape == (3, 2)
 
 
 def test_dtypes_are_kept(dtype):
     ref = jq.pose.random(jax.random.key(0), (20,), dtype=dtype, translation_scale=3.0)
     est = ref.at[:, 4].add(jnp.asarray(0.1, dtype))
-    for out in (jq.metrics.ape(est, ref, align="se3"), jq.metrics.rpe(est, ref, relation="full"),
-                jq.metrics.stats(jq.metrics.ape(est, ref))["std"]):
+    for out in (
+        jq.metrics.ape(est, ref, align="se3"),
+        jq.metrics.rpe(est, ref, relation="full"),
+        jq.metrics.stats(jq.metrics.ape(est, ref))["std"],
+    ):
         assert out.dtype == dtype
 
 
@@ -188,8 +202,12 @@ def test_gradients_match_finite_differences(x64):
 
     @jax.jit
     def aligned(e):
-        return jnp.concatenate([jq.metrics.ape(e, ref, relation="full", align="sim3"),
-                                jq.metrics.ape(e, ref, relation="rotation_angle", align="se3")[::2]])
+        return jnp.concatenate(
+            [
+                jq.metrics.ape(e, ref, relation="full", align="sim3"),
+                jq.metrics.ape(e, ref, relation="rotation_angle", align="se3")[::2],
+            ]
+        )
 
     @jax.jit
     def order_statistics(e):
@@ -224,12 +242,20 @@ def test_gradient_at_est_equal_ref_is_exactly_zero_under_jit(dtype):
     if dtype != jnp.float32:
         return
     # aligned: the fitted transform is the identity only to rounding; the gradient stays finite
-    aligned = jax.jit(jax.grad(lambda e: jq.metrics.stats(jq.metrics.ape(e, ref, align="sim3", relation="full"))["rmse"]))
+    aligned = jax.jit(
+        jax.grad(
+            lambda e: jq.metrics.stats(jq.metrics.ape(e, ref, align="sim3", relation="full"))[
+                "rmse"
+            ]
+        )
+    )
     assert np.all(np.isfinite(np.asarray(aligned(ref))))
 
 
 def test_degenerate_alignment_is_nan():
-    ref = jq.pose.from_parts(jq.identity((5,)), jnp.stack([jnp.arange(5.0)] * 3, axis=1))  # on a line
+    ref = jq.pose.from_parts(
+        jq.identity((5,)), jnp.stack([jnp.arange(5.0)] * 3, axis=1)
+    )  # on a line
     assert np.all(np.isnan(jq.metrics.ape(ref, ref, align="se3")))
     assert np.all(np.isfinite(jq.metrics.ape(ref, ref)))
 
@@ -237,20 +263,53 @@ def test_degenerate_alignment_is_nan():
 @pytest.mark.parametrize(
     "call, message",
     [
-        (lambda e, r: jq.metrics.ape(e[:, :6], r), r"metrics\.ape: `est` must have shape \(\.\.\., N, 7\)"),
+        (
+            lambda e, r: jq.metrics.ape(e[:, :6], r),
+            r"metrics\.ape: `est` must have shape \(\.\.\., N, 7\)",
+        ),
         (lambda e, r: jq.metrics.ape(e[0], r), r"metrics\.ape: `est` must have shape"),
-        (lambda e, r: jq.metrics.rpe(e[:9], r), r"metrics\.rpe: .*same number of poses N .* got 9 and 10"),
-        (lambda e, r: jq.metrics.ape(e[:0], r[:0]), r"metrics\.ape: needs at least 1 poses, got N = 0"),
-        (lambda e, r: jq.metrics.ape(e[:2], r[:2], align="se3"), r"metrics\.ape: needs at least 3 poses"),
-        (lambda e, r: jq.metrics.ape(e, r, align="umeyama"), r"metrics\.ape: `align` must be one of"),
-        (lambda e, r: jq.metrics.ape(e, r, relation="rotation"), r"metrics\.ape: `relation` must be one of"),
-        (lambda e, r: jq.metrics.rpe(e, r, delta=10), r"metrics\.rpe: `delta` = 10 must be less than .* N = 10"),
+        (
+            lambda e, r: jq.metrics.rpe(e[:9], r),
+            r"metrics\.rpe: .*same number of poses N .* got 9 and 10",
+        ),
+        (
+            lambda e, r: jq.metrics.ape(e[:0], r[:0]),
+            r"metrics\.ape: needs at least 1 poses, got N = 0",
+        ),
+        (
+            lambda e, r: jq.metrics.ape(e[:2], r[:2], align="se3"),
+            r"metrics\.ape: needs at least 3 poses",
+        ),
+        (
+            lambda e, r: jq.metrics.ape(e, r, align="umeyama"),
+            r"metrics\.ape: `align` must be one of",
+        ),
+        (
+            lambda e, r: jq.metrics.ape(e, r, relation="rotation"),
+            r"metrics\.ape: `relation` must be one of",
+        ),
+        (
+            lambda e, r: jq.metrics.rpe(e, r, delta=10),
+            r"metrics\.rpe: `delta` = 10 must be less than .* N = 10",
+        ),
         (lambda e, r: jq.metrics.rpe(e, r, delta=0), r"metrics\.rpe: `delta` must be ≥ 1"),
-        (lambda e, r: jq.metrics.rpe(e, r, delta=1.5), r"metrics\.rpe: `delta` must be a Python int"),
+        (
+            lambda e, r: jq.metrics.rpe(e, r, delta=1.5),
+            r"metrics\.rpe: `delta` must be a Python int",
+        ),
         (lambda e, r: jq.metrics.rpe(e[:1], r[:1]), r"metrics\.rpe: needs at least 2 poses"),
-        (lambda e, r: jq.metrics.ape(np.stack([e] * 2), np.stack([r] * 3)), r"metrics\.ape: batch shapes"),
-        (lambda e, r: jq.metrics.stats(np.zeros((3, 0))), r"metrics\.stats: `errors` must have shape"),
-        (lambda e, r: jq.metrics.align_trajectory(e[:, :4], r), r"metrics\.align_trajectory: `est`"),
+        (
+            lambda e, r: jq.metrics.ape(np.stack([e] * 2), np.stack([r] * 3)),
+            r"metrics\.ape: batch shapes",
+        ),
+        (
+            lambda e, r: jq.metrics.stats(np.zeros((3, 0))),
+            r"metrics\.stats: `errors` must have shape",
+        ),
+        (
+            lambda e, r: jq.metrics.align_trajectory(e[:, :4], r),
+            r"metrics\.align_trajectory: `est`",
+        ),
     ],
 )
 def test_bad_arguments_raise_naming_the_function(call, message):
@@ -261,7 +320,9 @@ def test_bad_arguments_raise_naming_the_function(call, message):
 
 def test_align_trajectory_recovers_a_known_similarity(x64):
     _, ref = tum_reference(step=30)
-    move = jq.pose.from_parts(jq.from_axis_angle(jnp.array([1.0, 2.0, 3.0]), 0.7), jnp.array([4.0, -5.0, 6.0]))
+    move = jq.pose.from_parts(
+        jq.from_axis_angle(jnp.array([1.0, 2.0, 3.0]), 0.7), jnp.array([4.0, -5.0, 6.0])
+    )
     est = jq.pose.compose(jq.pose.inverse(move), jq.pose.from_parts(ref[:, :4], ref[:, 4:] / 2.5))
     aligned, fit = jq.metrics.align_trajectory(est, ref, scale=True)
     assert_close(fit.scale, 2.5, atol=1e-10)

@@ -5,7 +5,6 @@ Poses are `(N, 7)` float64 `[w, x, y, z, tx, ty, tz]`.
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-
 from tum import load_tum
 
 
@@ -42,7 +41,9 @@ def kitti_drive(n=1000, seed=0):
     m, and a drifting odometry estimate of it (every step perturbed): `(ref, est)`, `(n, 7)`."""
     rng = np.random.default_rng(seed)
     yaw_rate = np.convolve(rng.normal(scale=0.03, size=n), np.ones(25) / 5, mode="same")
-    angles = np.stack([0.01 * np.sin(np.arange(n) / 40), 0.02 * np.sin(np.arange(n) / 90), yaw_rate], 1)
+    angles = np.stack(
+        [0.01 * np.sin(np.arange(n) / 40), 0.02 * np.sin(np.arange(n) / 90), yaw_rate], 1
+    )
     steps = Rotation.from_rotvec(angles)
     noise_r = Rotation.from_rotvec(rng.normal(scale=2e-3, size=(n, 3)))
     noise_t = rng.normal(scale=0.01, size=(n, 3))
@@ -68,5 +69,7 @@ def write_kitti(path, poses):
 def write_tum(path, stamps, poses, sep=" "):
     """Write `timestamp tx ty tz qx qy qz qw` rows (a header line for CSV)."""
     rows = np.column_stack([stamps, poses[:, 4:], poses[:, 1:4], poses[:, :1]])
-    header = "timestamp,tx,ty,tz,qx,qy,qz,qw\n" if sep == "," else "# timestamp tx ty tz qx qy qz qw\n"
+    header = (
+        "timestamp,tx,ty,tz,qx,qy,qz,qw\n" if sep == "," else "# timestamp tx ty tz qx qy qz qw\n"
+    )
     path.write_text(header + "\n".join(sep.join(f"{v:.12f}" for v in row) for row in rows) + "\n")
