@@ -260,6 +260,22 @@ def test_degenerate_alignment_is_nan():
     assert np.all(np.isfinite(jq.metrics.ape(ref, ref)))
 
 
+def test_nan_input_is_never_a_perfect_score():
+    """Regression: `_safe.sqrt0` maps NaN to 0, which scored a NaN estimate as a perfect match."""
+    ref = jq.pose.random(jax.random.key(0), (6,))
+    # (a NaN quaternion leaves APE's translation error finite: it reads the positions only, as evo)
+    for column, relations in ((0, ("rotation_angle", "full")), (5, ("translation", "full"))):
+        est = ref.at[2, column].set(jnp.nan)
+        for relation in RELATIONS:
+            ape = np.asarray(jq.metrics.ape(est, ref, relation=relation))
+            assert np.isnan(ape[2]) == (relation in relations) and np.all(
+                np.isfinite(np.delete(ape, 2))
+            )
+        for relation in relations:  # pairs (1, 2) and (2, 3)
+            rpe = np.asarray(jq.metrics.rpe(est, ref, relation=relation))
+            assert np.all(np.isnan(rpe[1:3])) and np.all(np.isfinite(rpe[[0, 3, 4]]))
+
+
 @pytest.mark.parametrize(
     "call, message",
     [
