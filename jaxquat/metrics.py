@@ -90,7 +90,7 @@ def _trajectories(fn, est, ref, min_poses):
     return jnp.broadcast_to(est, shape), jnp.broadcast_to(ref, shape)
 
 
-def sqrt0(s):
+def _sqrt0(s):
     """`sqrt(s)`, derivative 0 at `s = 0` (the cone's minimal-norm subgradient), NaN kept NaN.
 
     (`jaxquat._safe.sqrt0` maps NaN to 0, which would score a NaN estimate as perfect.)
@@ -142,13 +142,13 @@ def _relation(relation, d, s, u):
     vector (its norm is the translation error).
     """
     if relation == "translation":
-        return sqrt0(_sumsq(u)[..., 0])
+        return _sqrt0(_sumsq(u)[..., 0])
     d2, s2 = _sumsq(d)[..., 0], _sumsq(s)[..., 0]
     if relation == "rotation_angle":
         # ‖d‖ < ‖s‖ ⇔ ⟨a, b⟩ > 0: the shorter of the two arcs is the one of the double cover.
         near, far = jnp.minimum(d2, s2), jnp.maximum(d2, s2)
-        return 4.0 * atan2_nonneg(sqrt0(near), jnp.sqrt(far))
-    return sqrt0(2.0 * d2 * s2 + _sumsq(u)[..., 0])  # "full": ‖R_E − I‖² + ‖t_E‖²
+        return 4.0 * atan2_nonneg(_sqrt0(near), jnp.sqrt(far))
+    return _sqrt0(2.0 * d2 * s2 + _sumsq(u)[..., 0])  # "full": ‖R_E − I‖² + ‖t_E‖²
 
 
 @functools.partial(jax.jit, static_argnames=("relation",))
@@ -353,10 +353,10 @@ def _stats(e):
     mean = jnp.mean(e, axis=-1)
     centred = e - mean[..., None]
     return {
-        "rmse": sqrt0(jnp.mean(sq, axis=-1)),
+        "rmse": _sqrt0(jnp.mean(sq, axis=-1)),
         "mean": mean,
         "median": jnp.median(e, axis=-1),
-        "std": sqrt0(jnp.mean(centred * centred, axis=-1)),
+        "std": _sqrt0(jnp.mean(centred * centred, axis=-1)),
         "min": jnp.min(e, axis=-1),
         "max": jnp.max(e, axis=-1),
         "sse": jnp.sum(sq, axis=-1),
