@@ -89,6 +89,31 @@ def test_rpe_matches_evo_on_tum(x64, tum):
             _assert_stats(jq.metrics.stats(ours), theirs_stats, atol=1e-9)
 
 
+def test_large_errors_up_to_pi_match_evo(x64):
+    """Unrelated random poses: rotation errors spread over [0, π], both signs of ⟨q_est, q_ref⟩,
+    and exactly π (a half turn: the branch between the two arcs of the double cover)."""
+    est, ref = (
+        np.array(jq.pose.random(jax.random.key(k), (200,), translation_scale=3.0)) for k in (1, 2)
+    )
+    half_turn = np.asarray(
+        jq.pose.compose(jq.pose.from_parts(jnp.array([0.0, 0.6, 0.0, 0.8]), jnp.zeros(3)), ref[0])
+    )
+    est[0] = half_turn
+    for relation in ("rotation_angle", "full"):
+        ours, theirs = (
+            jq.metrics.ape(est, ref, relation=relation),
+            evo_ape(est, ref, None, relation)[0],
+        )
+        assert_close(ours, theirs, atol=1e-9)
+        assert_close(
+            jq.metrics.rpe(est, ref, delta=3, relation=relation),
+            evo_rpe(est, ref, 3, relation)[0],
+            atol=1e-9,
+        )
+    angles = np.asarray(jq.metrics.ape(est, ref, relation="rotation_angle"))
+    assert abs(angles[0] - np.pi) < 1e-12 and angles.max() > 3.0 and np.median(angles) > 1.5
+
+
 @pytest.fixture(scope="module")
 def kitti(tmp_path_factory):
     """A 1 km drive and its drifting odometry, written as KITTI files and read back both ways."""
