@@ -247,6 +247,26 @@ def test_gradients_match_finite_differences(x64):
     check_grads(order_statistics, (est,), order=1, modes=("rev",))
 
 
+def test_float32_gradients_match_float64(tum):
+    est, ref = (x[::4] for x in tum)
+
+    # (no alignment here: the float32 gradients of fit.pose are fit's own tests, and compiling its
+    # derivative twice more would cost this suite ~10 s)
+    def loss(e, r):
+        out = 0.0
+        for relation in RELATIONS:
+            out = out + jq.metrics.stats(jq.metrics.ape(e, r, relation=relation))["rmse"]
+            out = out + jq.metrics.stats(jq.metrics.rpe(e, r, delta=5, relation=relation))["rmse"]
+        return out
+
+    grad = jax.jit(jax.grad(loss))
+    with jax.enable_x64(True):
+        g64 = np.asarray(grad(jnp.asarray(est), jnp.asarray(ref)))
+    g32 = grad(jnp.asarray(est, jnp.float32), jnp.asarray(ref, jnp.float32))
+    assert g32.dtype == jnp.float32
+    assert_close(g32, g64, atol=2e-5 * np.abs(g64).max())  # measured 1e-5 of the largest entry
+
+
 def test_gradient_at_est_equal_ref_is_exactly_zero_under_jit(dtype):
     """Regression guard for the cone at a perfect match: XLA contracts products into FMAs, so an
     error computed as `‖f(est) − f(ref)‖` is ~1e-17 rather than 0 under jit and its gradient a
