@@ -215,19 +215,15 @@ def _plot(path, title, ref_xyz, est_xyz, at, times, label, errors, stats):
     """evo-style figure: the top view (x, y) with the estimate coloured by error, and the error
     over time with its rmse, mean, median and a ±std band. A bare Agg canvas: no pyplot state."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import LineCollection
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(12, 5), layout="constrained")
     FigureCanvasAgg(fig)
     top, over_time = fig.subplots(1, 2)
     top.plot(ref_xyz[:, 0], ref_xyz[:, 1], "--", color="0.5", label="reference")
-    xy = est_xyz[at, :2]
-    segments = np.stack([xy[:-1], xy[1:]], axis=1)
-    lines = LineCollection(segments, cmap="jet", linewidths=2)
-    lines.set_array(errors[:-1] if len(errors) > 1 else errors)
-    top.add_collection(lines)
-    top.autoscale()
+    top.plot(est_xyz[:, 0], est_xyz[:, 1], color="0.8", lw=0.8, zorder=1)
+    xy = est_xyz[at, :2]  # RPE: each pair's error drawn at its second pose, as evo
+    dots = top.scatter(xy[:, 0], xy[:, 1], c=errors, cmap="jet", s=6, zorder=2, label="estimate")
     top.set(
         aspect="equal",
         xlabel="x (m)",
@@ -235,7 +231,7 @@ def _plot(path, title, ref_xyz, est_xyz, at, times, label, errors, stats):
         title="estimate coloured by error (top view)",
     )
     top.legend(loc="best")
-    fig.colorbar(lines, ax=top, label=title.splitlines()[0])
+    fig.colorbar(dots, ax=top, label=title.splitlines()[0])
     times = times - times[0] if label == "timestamps" else times
     over_time.plot(times, errors, color="0.3", lw=1, label="error")
     for name, style in (("rmse", "-"), ("median", ":"), ("mean", "--")):
