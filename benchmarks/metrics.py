@@ -3,6 +3,7 @@
     pip install -e ".[test]"                 # evo is a test extra
     python benchmarks/metrics.py             # N = 10^5 poses, float64 (evo's precision)
     python benchmarks/metrics.py --n 1000    # a smoke run
+    python benchmarks/poses.py               # includes these rows at N = 10^5
 
 A synthetic drive of N poses (1 m steps, random-walk heading) and a drifting estimate. jaxquat:
 median ms per call after compilation (compile time apart), the whole metric in one jitted call
@@ -86,47 +87,76 @@ CASES = [
 ]
 
 
-def run(n, budget, skip_evo):
+HEADERS = [
+    "metric",
+    "N",
+    "dtype",
+    "jaxquat ms",
+    "compile s",
+    "evo ms",
+    "speed-up",
+    "max |Δ| to evo",
+]
+
+
+def _case(kind, relation, arg):
+    """(label, jaxquat function, evo function) of one benchmark case."""
+    evo_ape, evo_rpe = evo_cases()
+    if kind == "ape":
+        label = f"ape {relation}" + (f", {arg}" if arg else "")
+        return (
+            label,
+            lambda e, r: jq.metrics.ape(e, r, relation=relation, align=arg),
+            evo_ape(relation, arg),
+        )
+    label = f"rpe {relation}, delta {arg}"
+    return (
+        label,
+        lambda e, r: jq.metrics.rpe(e, r, relation=relation, delta=arg),
+        evo_rpe(relation, arg),
+    )
+
+
+def rows(n, dtypes=("float64",), budget=2.0, skip_evo=False):
+    """Table rows (`HEADERS`) for every case: jaxquat in each dtype, evo once (float64)."""
     from evo.core.trajectory import PosePath3D
 
     ref, est = make_drive(n)
-    jref, jest = jnp.asarray(ref), jnp.asarray(est)
     paths = tuple(
         PosePath3D(positions_xyz=x[:, 4:], orientations_quat_wxyz=x[:, :4]) for x in (est, ref)
     )
     for p in paths:
         _ = p.poses_se3  # build evo's matrices outside the timed calls
-    evo_ape, evo_rpe = evo_cases()
-    rows = []
-    for kind, relation, arg in CASES:
-        if kind == "ape":
-            ours = lambda e, r, rel=relation, a=arg: jq.metrics.ape(e, r, relation=rel, align=a)  # noqa: E731
-            theirs = evo_ape(relation, arg)
-            label = f"ape {relation}" + (f", {arg}" if arg else "")
-        else:
-            ours = lambda e, r, rel=relation, d=arg: jq.metrics.rpe(e, r, relation=rel, delta=d)  # noqa: E731
-            theirs = evo_rpe(relation, arg)
-            label = f"rpe {relation}, delta {arg}"
-        ms, compile_s = time_jax(ours, jest, jref, budget=budget)
-        if skip_evo:
-            rows.append([label, fmt_ms(ms), f"{compile_s:.2f}", "—", "—", "—"])
-            continue
-        t0 = time.perf_counter()
-        reference = theirs(*paths)
-        evo_s = time.perf_counter() - t0  # one call: evo takes seconds at 10^5
-        diff = float(np.max(np.abs(np.asarray(ours(jest, jref)) - reference)))
-        rows.append(
-            [
-                label,
-                fmt_ms(ms),
-                f"{compile_s:.2f}",
-                fmt_ms(evo_s),
-                f"{evo_s / ms:.0f}×",
-                f"{diff:.1e}",
-            ]
-        )
-    print(f"\nN = {n} poses, float64, {machine()}")
-    print_table(["metric", "jaxquat ms", "compile s", "evo ms", "speed-up", "max |Δ| to evo"], rows)
+    out = []
+    for case in CASES:
+        label, ours, theirs = _case(*case)
+        evo_s = reference = None
+        if not skip_evo:
+            t0 = time.perf_counter()
+            reference = theirs(*paths)
+            evo_s = time.perf_counter() - t0  # one call: evo takes seconds at 10^5
+        for dtype in dtypes:
+            jest, jref = jnp.asarray(est, dtype), jnp.asarray(ref, dtype)
+            ms, compile_s = time_jax(ours, jest, jref, budget=budget)
+            speedup = f"{evo_s / ms:.0f}×" if evo_s else "—"
+            diff = (
+                "—"
+                if reference is None
+                else f"{np.max(np.abs(np.asarray(ours(jest, jref)) - reference)):.1e}"
+            )
+            out.append(
+                [
+                    label,
+                    f"{n:.0e}",
+                    dtype,
+                    fmt_ms(ms),
+                    f"{compile_s:.2f}",
+                    fmt_ms(evo_s),
+                    speedup,
+                    diff,
+                ]
+            )
+    return out
 
 
 if __name__ == "__main__":
@@ -137,6 +167,9 @@ if __name__ == "__main__":
     parser.add_argument(
         "--budget", type=float, default=2.0, help="seconds of repeats per jaxquat case"
     )
+    parser.add_argument("--dtypes", nargs="+", default=["float64"])
     parser.add_argument("--skip-evo", action="store_true")
     args = parser.parse_args()
-    run(args.n, args.budget, args.skip_evo)
+    table = rows(args.n, args.dtypes, args.budget, args.skip_evo)
+    print(f"\nMachine: {machine()}\n")
+    print_table(HEADERS, table)

@@ -104,12 +104,14 @@ EAGER_LIBS = {"scipy": lambda: scipy_ops("numpy"), "scipy-jax": lambda: scipy_op
 
 
 def metrics_rows(sizes, dtypes, budget):
-    """METRICS: rows `[op, N, dtype, jaxquat ms, evo ms, speed-up]` for ape/rpe against evo.
+    """METRICS: rows for ape/rpe against evo's `metrics.APE` / `metrics.RPE` (benchmarks/metrics.py).
 
-    Placeholder for the trajectory-metrics benchmark (`jaxquat.metrics.ape` / `rpe` on 10⁵
-    poses against evo's `metrics.APE` / `metrics.RPE`); it returns no rows until then.
+    N = 10⁵ poses (or the largest of `sizes` when smaller: a smoke run); evo runs once per case
+    in float64, jaxquat in each of `dtypes`.
     """
-    return []
+    import metrics as metrics_benchmark  # benchmarks/metrics.py
+
+    return metrics_benchmark.rows(min(max(sizes), 100_000), dtypes, budget)
 
 
 def run(sizes, dtypes, ops, budget):
@@ -134,8 +136,10 @@ def run(sizes, dtypes, ops, budget):
     print_table(["op", "dtype", *JAX_LIBS], compile_rows)
     extra = metrics_rows(sizes, dtypes, budget)
     if extra:
-        print("\nTrajectory metrics, median ms after compilation:\n")
-        print_table(["op", "N", "dtype", "jaxquat", "evo", "speed-up"], extra)
+        print("\nTrajectory metrics, median ms after compilation (compile apart), evo once:\n")
+        from metrics import HEADERS as METRICS_HEADERS
+
+        print_table(METRICS_HEADERS, extra)
 
 
 def main():
