@@ -129,9 +129,8 @@ def _rotate_back_difference(p, q, e, v):
     `vec(e* [0, v] p + q* [0, v] e)`.
     """
     v4 = _vec(v)
-    return (multiply(conjugate(e), multiply(v4, p)) + multiply(conjugate(q), multiply(v4, e)))[
-        ..., 1:
-    ]
+    full = multiply(conjugate(e), multiply(v4, p)) + multiply(conjugate(q), multiply(v4, e))
+    return full[..., 1:]
 
 
 # --- the relations ----------------------------------------------------------------------------
