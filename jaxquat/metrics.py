@@ -47,7 +47,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from . import fit as _fit, pose as _pose
+from . import fit as _fit
+from . import pose as _pose
 from ._algebra import conjugate, multiply, rotate
 from ._safe import atan2_nonneg
 from ._shapes import as_floats, batch_shape
@@ -71,20 +72,26 @@ def _trajectories(fn, est, ref, min_poses):
     est, ref = as_floats(est, ref)
     for name, x in (("est", est), ("ref", ref)):
         if x.ndim < 2 or x.shape[-1] != 7:
-            raise ValueError(f"jaxquat.metrics.{fn}: `{name}` must have shape (..., N, 7) "
-                             f"[w, x, y, z, tx, ty, tz], got shape {tuple(x.shape)}.")
+            raise ValueError(
+                f"jaxquat.metrics.{fn}: `{name}` must have shape (..., N, 7) "
+                f"[w, x, y, z, tx, ty, tz], got shape {tuple(x.shape)}."
+            )
     if est.shape[-2] != ref.shape[-2]:
-        raise ValueError(f"jaxquat.metrics.{fn}: `est` and `ref` must have the same number of poses N "
-                         f"(axis -2; associate them first), got {est.shape[-2]} and {ref.shape[-2]}.")
+        raise ValueError(
+            f"jaxquat.metrics.{fn}: `est` and `ref` must have the same number of poses N "
+            f"(axis -2; associate them first), got {est.shape[-2]} and {ref.shape[-2]}."
+        )
     if est.shape[-2] < min_poses:
-        raise ValueError(f"jaxquat.metrics.{fn}: needs at least {min_poses} poses, got N = {est.shape[-2]}.")
+        raise ValueError(
+            f"jaxquat.metrics.{fn}: needs at least {min_poses} poses, got N = {est.shape[-2]}."
+        )
     batch = batch_shape(f"metrics.{fn}", est=est.shape[:-2], ref=ref.shape[:-2])
     shape = batch + est.shape[-2:]
     return jnp.broadcast_to(est, shape), jnp.broadcast_to(ref, shape)
 
 
-def sqrt0(s):
-    """`sqrt(s)` with derivative 0 at `s = 0` (the cone's minimal-norm subgradient) and NaN kept NaN.
+def _sqrt0(s):
+    """`sqrt(s)`, derivative 0 at `s = 0` (the cone's minimal-norm subgradient), NaN kept NaN.
 
     (`jaxquat._safe.sqrt0` maps NaN to 0, which would score a NaN estimate as perfect.)
     """
@@ -122,7 +129,8 @@ def _rotate_back_difference(p, q, e, v):
     `vec(e* [0, v] p + q* [0, v] e)`.
     """
     v4 = _vec(v)
-    return (multiply(conjugate(e), multiply(v4, p)) + multiply(conjugate(q), multiply(v4, e)))[..., 1:]
+    full = multiply(conjugate(e), multiply(v4, p)) + multiply(conjugate(q), multiply(v4, e))
+    return full[..., 1:]
 
 
 # --- the relations ----------------------------------------------------------------------------
@@ -133,13 +141,13 @@ def _relation(relation, d, s, u):
     vector (its norm is the translation error).
     """
     if relation == "translation":
-        return sqrt0(_sumsq(u)[..., 0])
+        return _sqrt0(_sumsq(u)[..., 0])
     d2, s2 = _sumsq(d)[..., 0], _sumsq(s)[..., 0]
     if relation == "rotation_angle":
         # ‖d‖ < ‖s‖ ⇔ ⟨a, b⟩ > 0: the shorter of the two arcs is the one of the double cover.
         near, far = jnp.minimum(d2, s2), jnp.maximum(d2, s2)
-        return 4.0 * atan2_nonneg(sqrt0(near), jnp.sqrt(far))
-    return sqrt0(2.0 * d2 * s2 + _sumsq(u)[..., 0])  # "full": ‖R_E − I‖² + ‖t_E‖²
+        return 4.0 * atan2_nonneg(_sqrt0(near), jnp.sqrt(far))
+    return _sqrt0(2.0 * d2 * s2 + _sumsq(u)[..., 0])  # "full": ‖R_E − I‖² + ‖t_E‖²
 
 
 @functools.partial(jax.jit, static_argnames=("relation",))
@@ -150,31 +158,33 @@ def _ape_errors(est, ref, relation):
     return _relation(relation, d, a + b, te - tr)
 
 
+def _pairs(x, delta):
+    """`(x_i, x_j)` for every pair `j = i + delta`, along the pose axis -2."""
+    return x[..., :-delta, :], x[..., delta:, :]
+
+
 @functools.partial(jax.jit, static_argnames=("delta", "relation"))
 def _rpe_errors(est, ref, delta, relation):
     p, q, e = _unit_and_difference(est[..., :4], ref[..., :4])
-    pi, pj, qi, qj, ei, ej = (x[..., :-delta, :] if k % 2 == 0 else x[..., delta:, :]
-                              for k, x in enumerate((p, p, q, q, e, e)))
-    # Relative rotations p_i* p_j and q_i* q_j; their difference expanded so that it is exact.
+    (pi, pj), (qi, qj), (ei, ej) = _pairs(p, delta), _pairs(q, delta), _pairs(e, delta)
+    # Relative rotations p_i* p_j and q_i* q_j; their difference expanded so that it is exact:
+    # p_i* p_j − q_i* q_j = (p_i − q_i)* p_j + q_i* (p_j − q_j).
     rel_p, rel_q = multiply(conjugate(pi), pj), multiply(conjugate(qi), qj)
     d = multiply(conjugate(ei), pj) + multiply(conjugate(qi), ej)
     # Relative translations R(p_i)ᵀ (t_j − t_i): positions differenced first, then rotated, which
-    # keeps float32 accurate for trajectories far from the origin (a kilometre-long drive).
-    te, tr = est[..., 4:], ref[..., 4:]
-    step_e, step_r = te[..., delta:, :] - te[..., :-delta, :], tr[..., delta:, :] - tr[..., :-delta, :]
-    u = _relative_translation_difference(pi, qi, ei, step_e, step_r)
-    # ‖R(q_rel)ᵀ u‖ = ‖u‖: the rotation of the reference step does not change the norms.
+    # keeps float32 accurate far from the origin (pose.compose(pose.inverse(P_i), P_j) would
+    # subtract two rotated 500 m vectors). Their difference, exact at est == ref:
+    # R(p_i)ᵀ s_e − R(q_i)ᵀ s_r = R(p_i)ᵀ (s_e − s_r) + (R(p_i)ᵀ − R(q_i)ᵀ) s_r.
+    (tei, tej), (tri, trj) = _pairs(est[..., 4:], delta), _pairs(ref[..., 4:], delta)
+    step_e, step_r = tej - tei, trj - tri
+    u = rotate(conjugate(pi), step_e - step_r) + _rotate_back_difference(pi, qi, ei, step_r)
+    # E_ij = [R(q_rel)ᵀ R(p_rel), R(q_rel)ᵀ u]: the outer rotation changes no norm.
     return _relation(relation, d, rel_p + rel_q, u)
-
-
-def _relative_translation_difference(pi, qi, ei, step_e, step_r):
-    """`R(p_i)ᵀ step_e − R(q_i)ᵀ step_r`, exactly 0 wherever est == ref."""
-    return rotate(conjugate(pi), step_e - step_r) + _rotate_back_difference(pi, qi, ei, step_r)
 
 
 # --- alignment ---------------------------------------------------------------------------------
 def align_trajectory(est: ArrayLike, ref: ArrayLike, *, scale: bool = False):
-    """Umeyama alignment of `est` onto `ref`, as evo's `-a` (`scale=False`) and `-as` (`scale=True`).
+    """Umeyama alignment of `est` onto `ref`, as evo's `-a` (`scale=False`) or `-as` (`True`).
 
     Fits `ref_pos ≈ s R est_pos + t` to the positions with `jaxquat.fit.pose` (Horn's closed
     form, the same optimum as Umeyama's SVD), then maps every estimated pose as evo does: the
@@ -193,7 +203,8 @@ def align_trajectory(est: ArrayLike, ref: ArrayLike, *, scale: bool = False):
     Examples:
         >>> import jax, jax.numpy as jnp, jaxquat as jq
         >>> ref = jq.pose.random(jax.random.key(0), (10,))
-        >>> move = jq.pose.from_parts(jq.from_axis_angle([0.0, 0.0, 1.0], 0.5), jnp.array([1.0, 2.0, 3.0]))
+        >>> q = jq.from_axis_angle([0.0, 0.0, 1.0], 0.5)
+        >>> move = jq.pose.from_parts(q, jnp.array([1.0, 2.0, 3.0]))
         >>> aligned, fit = jq.metrics.align_trajectory(jq.pose.compose(move, ref), ref)
         >>> print(jnp.abs(aligned[:, 4:] - ref[:, 4:]).max() < 1e-5)
         True
@@ -207,13 +218,14 @@ def _align(est, ref, scale):
     result = _fit.pose(est[..., 4:], ref[..., 4:], scale=scale)
     q, t = est[..., :4] / jnp.sqrt(_sumsq(est[..., :4])), est[..., 4:]
     scaled = _pose.from_parts(q, result.scale[..., None, None] * t)
-    transform = _pose.from_parts(result.quaternion, result.translation)
-    aligned = _pose.compose(transform[..., None, :], scaled)
+    aligned = _pose.compose(result.pose[..., None, :], scaled)
     return jnp.where(result.degenerate[..., None, None], jnp.nan, aligned), result
 
 
 # --- public metrics ----------------------------------------------------------------------------
-def ape(est: ArrayLike, ref: ArrayLike, *, align: str | None = None, relation: str = "translation") -> Errors:
+def ape(
+    est: ArrayLike, ref: ArrayLike, *, align: str | None = None, relation: str = "translation"
+) -> Errors:
     """Absolute pose error per pose, `(..., N)`, with evo's semantics (`evo_ape`).
 
     The error pose is `E_i = ref_i⁻¹ est_i` (after aligning `est` if asked); the error is
@@ -254,7 +266,7 @@ def ape(est: ArrayLike, ref: ArrayLike, *, align: str | None = None, relation: s
 
 
 def rpe(est: ArrayLike, ref: ArrayLike, *, delta: int = 1, relation: str = "translation") -> Errors:
-    """Relative pose error over all pairs `delta` frames apart, `(..., N − delta)` (`evo_rpe --all_pairs`).
+    """Relative pose error of all pairs `delta` frames apart, `(..., N − delta)` (evo_rpe).
 
     For every `j = i + delta` the error pose is `E_ij = (ref_i⁻¹ ref_j)⁻¹ (est_i⁻¹ est_j)`, and the
     error its translation norm (`"translation"`), rotation angle (`"rotation_angle"`, radians) or
@@ -286,19 +298,23 @@ def rpe(est: ArrayLike, ref: ArrayLike, *, delta: int = 1, relation: str = "tran
         try:
             delta_int = operator.index(delta)
         except TypeError:
-            raise ValueError(f"jaxquat.metrics.rpe: `delta` must be a Python int (frames), got {delta!r}.") from None
+            raise ValueError(
+                f"jaxquat.metrics.rpe: `delta` must be a Python int (frames), got {delta!r}."
+            ) from None
         delta = delta_int
     if delta < 1:
         raise ValueError(f"jaxquat.metrics.rpe: `delta` must be ≥ 1, got {delta}.")
     est, ref = _trajectories("rpe", est, ref, 2)
     if delta >= est.shape[-2]:
-        raise ValueError(f"jaxquat.metrics.rpe: `delta` = {delta} must be less than the number of poses "
-                         f"N = {est.shape[-2]} (no pair is {delta} frames apart).")
+        raise ValueError(
+            f"jaxquat.metrics.rpe: `delta` = {delta} must be less than the number of poses "
+            f"N = {est.shape[-2]} (no pair is {delta} frames apart)."
+        )
     return _rpe_errors(est, ref, delta, relation)
 
 
 def stats(errors: ArrayLike) -> dict[str, Float[Array, "*batch"]]:
-    """evo's statistics of errors along the last axis: `rmse`, `mean`, `median`, `std`, `min`, `max`, `sse`.
+    """evo's statistics along the last axis: `rmse`, `mean`, `median`, `std`, `min`, `max`, `sse`.
 
     `rmse = sqrt(mean(e²))`, `sse = Σ e²`, `std` the population standard deviation (ddof 0, as
     NumPy's and evo's), `median` NumPy's (the mean of the two middle values for even counts).
@@ -322,7 +338,10 @@ def stats(errors: ArrayLike) -> dict[str, Float[Array, "*batch"]]:
     """
     (e,) = as_floats(errors)
     if e.ndim < 1 or e.shape[-1] == 0:
-        raise ValueError(f"jaxquat.metrics.stats: `errors` must have shape (..., M) with M ≥ 1, got shape {tuple(e.shape)}.")
+        raise ValueError(
+            "jaxquat.metrics.stats: `errors` must have shape (..., M) with M ≥ 1, "
+            f"got shape {tuple(e.shape)}."
+        )
     out = _stats(e)  # a jitted dict comes back with sorted keys: restore evo's order
     return {k: out[k] for k in STATISTICS}
 
@@ -333,10 +352,10 @@ def _stats(e):
     mean = jnp.mean(e, axis=-1)
     centred = e - mean[..., None]
     return {
-        "rmse": sqrt0(jnp.mean(sq, axis=-1)),
+        "rmse": _sqrt0(jnp.mean(sq, axis=-1)),
         "mean": mean,
         "median": jnp.median(e, axis=-1),
-        "std": sqrt0(jnp.mean(centred * centred, axis=-1)),
+        "std": _sqrt0(jnp.mean(centred * centred, axis=-1)),
         "min": jnp.min(e, axis=-1),
         "max": jnp.max(e, axis=-1),
         "sse": jnp.sum(sq, axis=-1),
