@@ -85,9 +85,12 @@ def test_iterative_solvers_agree_with_closed_form(x64, solver):
     # optimum, seen for BFGS and jaxopt LM, depending on the last bits of the start). It must be
     # True on the noise-free problems; the accuracy below is required of all four.
     assert np.all(np.asarray(it.converged)[:2])
-    # Dogleg from the 60° start stops 1-2e-10 rad short (its trust region stalls; the re-centred
-    # restart recovers most of it, how much depends on rounding): measured, not a closed-form error
-    bound = 2e-9 if minimiser else (5e-10 if solver == "dogleg" else 1e-10)
+    # Regression: optimistix Levenberg–Marquardt (and Dogleg) stalled at the rounding floor of
+    # their step-acceptance test, 8.5e-10 rad (Dogleg 1e-10) short on the noisy 60° problem, with
+    # converged=False after 226 steps; their re-centred restart is now Gauss–Newton (30 steps).
+    if solver in ("levenberg-marquardt", "dogleg", "gauss-newton"):
+        assert np.all(np.asarray(it.converged))
+    bound = 2e-9 if minimiser else 1e-10
     assert float(jnp.max(jq.angle_between(it.quaternion, closed.quaternion))) < bound
     assert_close(it.translation, closed.translation, 1e-8)
     assert_close(it.scale, closed.scale, 1e-9 if minimiser else 1e-10)
