@@ -11,7 +11,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
-from ._safe import atan_ratio, sqrt0
+from ._safe import abs0, atan2_nonneg, atan_ratio_series, rescale, series_threshold, sqrt0
 from ._shapes import as_floats, float_dtype, prepare, quats
 
 Quat = Float[Array, "*batch 4"]
@@ -19,27 +19,34 @@ Vec3 = Float[Array, "*batch 3"]
 Scalar = Float[Array, "*batch"]
 
 
-def identity(shape: tuple[int, ...] = (), dtype=None) -> Quat:
+def identity(shape: int | tuple[int, ...] = (), dtype=None) -> Quat:
     """The identity rotation `[1, 0, 0, 0]`, broadcast to `shape + (4,)`.
 
     Args:
-        shape: leading (batch) shape.
+        shape: leading (batch) shape; an int `n` means `(n,)`, as in NumPy.
         dtype: floating dtype; the default float dtype when None.
 
     Examples:
         >>> import jaxquat as jq
-        >>> jq.identity((2,)).shape
-        (2, 4)
+        >>> jq.identity((2,)).shape, jq.identity(5).shape
+        ((2, 4), (5, 4))
     """
     dtype = float_dtype(0.0) if dtype is None else dtype
     one = jnp.array([1, 0, 0, 0], dtype=dtype)
-    return jnp.broadcast_to(one, tuple(shape) + (4,))
+    return jnp.broadcast_to(one, batch_tuple(shape) + (4,))
+
+
+def batch_tuple(shape) -> tuple[int, ...]:
+    """A batch shape as a tuple: an int `n` is `(n,)`, as NumPy's `zeros(n)` reads it."""
+    return (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
 
 
 def norm(q: ArrayLike) -> Scalar:
     """Euclidean norm `sqrt(w² + x² + y² + z²)`, shape `(...)`.
 
-    The gradient at the zero quaternion is 0 (the minimal-norm subgradient), not NaN.
+    The gradient at the zero quaternion is 0 (the minimal-norm subgradient), not NaN. Exact at
+    any magnitude (components are rescaled by a power of two before squaring, as `hypot` does);
+    a NaN component gives NaN, an infinite one inf.
 
     Examples:
         >>> import jaxquat as jq
@@ -47,11 +54,15 @@ def norm(q: ArrayLike) -> Scalar:
         5.0
     """
     q = quats("norm", q=q)
-    return sqrt0(C.sumsq(*C.unstack(q)))
+    *c, unscale = rescale(*C.unstack(q))
+    return sqrt0(C.sumsq(*c)) * unscale
 
 
 def normalize(q: ArrayLike) -> Quat:
     """Unit quaternion `q / ‖q‖`, shape `(..., 4)`. The zero quaternion gives NaN (policy).
+
+    Exact for every finite non-zero norm, from the smallest normal number to the largest finite
+    one (rescaled by a power of two before squaring); NaN or inf components give NaN.
 
     Examples:
         >>> import jaxquat as jq
@@ -59,7 +70,9 @@ def normalize(q: ArrayLike) -> Quat:
         [0. 0. 0. 1.]
     """
     q = quats("normalize", q=q)
-    return q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
+    *c, _ = rescale(*C.unstack(q))
+    n = jnp.sqrt(C.sumsq(*c))
+    return C.stack(*(ci / n for ci in c))
 
 
 def conjugate(q: ArrayLike) -> Quat:
@@ -80,7 +93,8 @@ def inverse(q: ArrayLike) -> Quat:
 
     Valid for every non-zero `q`, unit or not: `multiply(q, inverse(q)) == identity()`.
     (The design notes misprint this as `q*/‖q‖`, which is the inverse only for unit q.)
-    The zero quaternion gives NaN (policy).
+    The zero quaternion gives NaN (policy); exact wherever `q⁻¹` is a normal number (squares
+    are taken of components rescaled by a power of two).
 
     Examples:
         >>> import jaxquat as jq
@@ -88,7 +102,9 @@ def inverse(q: ArrayLike) -> Quat:
         [ 0.  0.  0. -0.5]
     """
     q = quats("inverse", q=q)
-    return conjugate(q) / jnp.sum(q * q, axis=-1, keepdims=True)
+    w, x, y, z, unscale = rescale(*C.unstack(q))
+    den = C.sumsq(w, x, y, z) * unscale  # q = unscale · c, so q*/‖q‖² = c*/(unscale ‖c‖²)
+    return C.stack(w / den, -x / den, -y / den, -z / den)
 
 
 def multiply(a: ArrayLike, b: ArrayLike) -> Quat:
@@ -123,8 +139,10 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
     """Rotate points actively: the vector part of `q [0, v] q⁻¹`, shape `broadcast(q, v)`.
 
     Computed as `v + w t + u × t` with `t = 2 (u × v) / ‖q‖²` for `q = [w, u]`, which is
-    invariant to the scale of a non-zero `q` (the zero quaternion gives NaN). When a single
-    quaternion rotates a batch of points, its 3×3 matrix is formed once and applied (faster).
+    invariant to the scale of a non-zero `q`, exactly so from the smallest normal norm to the
+    largest finite one (`q` is rescaled by a power of two before squaring). The zero quaternion
+    and NaN or inf components give NaN. When a single quaternion rotates a batch of points, its
+    3×3 matrix is formed once and applied (faster).
 
     Args:
         q: `(..., 4)` quaternions.
@@ -139,7 +157,7 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
     if np.ndim(q) == 1 and np.ndim(v) > 1:
         return _rotate_by_one(q, v)
     q, v = prepare("rotate", q=(q, 4), v=(v, 3))
-    w, *u = C.unstack(q)
+    w, *u, _ = rescale(*C.unstack(q))
     p = C.unstack(v)
     scale = 2.0 / C.sumsq(w, *u)
     t = tuple(scale * c for c in C.cross(u, p))
@@ -149,13 +167,12 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
 
 def _rotate_by_one(q, v):
     """One rotation, many points: the 9 matrix entries once, then 9 multiply-adds per point."""
-    from ._matrix import to_matrix
-
     q, v = as_floats(q, v)
     q, v = quats("rotate", q=q), prepare("rotate", v=(v, 3))
-    m = to_matrix(q)
+    *c, _ = rescale(*C.unstack(q))
+    m = C.matrix_entries(*c)
     p = C.unstack(v)
-    return C.stack(*(m[i, 0] * p[0] + m[i, 1] * p[1] + m[i, 2] * p[2] for i in range(3)))
+    return C.stack(*(m[i][0] * p[0] + m[i][1] * p[1] + m[i][2] * p[2] for i in range(3)))
 
 
 def difference(a: ArrayLike, b: ArrayLike) -> Quat:
@@ -189,16 +206,36 @@ def canonicalize(q: ArrayLike) -> Quat:
     return jnp.where((lead < 0)[..., None], -q, q)
 
 
+def _half_angle_parts(w, n2):
+    """The pieces of `α = atan2(‖v‖, |w|)` (`n2 = ‖v‖²`) shared by `_half_angle(_sq)`.
+
+    Returns `(series, n2s, k, alpha)`: where `series` (small angles, `n2 < s₀ w²`), `α = √n2 · k`
+    with `k = atan(r)/r / |w|` a Taylor polynomial in `r² = n2/w²` (smooth, exact derivatives at
+    the identity); elsewhere `α = atan2(√n2, |w|)` directly, not `√n2 · (atan2/√n2)`, so that at
+    θ = π (`w = 0`) the derivative is exactly 0 (`abs0`'s derivative at 0 is 0, and
+    `∂atan2(n, 0)/∂n = 0`): the minimal-norm subgradient of the ridge of the double cover, not the
+    one-sided slope ±2/‖v‖ of one sheet. The zero quaternion (and NaN) gives NaN.
+    """
+    aw = abs0(w)
+    series = (aw > 0) & (n2 < series_threshold(n2.dtype) * aw * aw)
+    ws = jnp.where(series, aw, jnp.ones_like(aw))
+    n2s = jnp.where(series, n2, jnp.zeros_like(n2))
+    k = atan_ratio_series(n2s / (ws * ws)) / ws
+    n = jnp.sqrt(jnp.where(series, jnp.ones_like(n2), n2))
+    alpha = jnp.where(aw + n2 > 0, atan2_nonneg(n, aw), jnp.nan)  # zero or NaN input: NaN
+    return series, n2s, k, alpha
+
+
 def _half_angle(w, n2):
-    """`atan2(‖v‖, |w|)`, smooth in `(w, v)` away from 0 and with gradient 0 at the identity."""
-    aw = jnp.abs(w)
-    return sqrt0(n2) * atan_ratio(n2, aw)
+    """`atan2(‖v‖, |w|)`: smooth away from 0 and π, gradient 0 at the identity and at θ = π."""
+    series, n2s, k, alpha = _half_angle_parts(w, n2)
+    return jnp.where(series, sqrt0(n2s) * k, alpha)
 
 
 def _half_angle_sq(w, n2):
-    """`atan2(‖v‖, |w|)²` as a smooth function at the identity (no square root taken)."""
-    k = atan_ratio(n2, jnp.abs(w))
-    return n2 * k * k
+    """`atan2(‖v‖, |w|)²`, smooth at the identity (no square root taken there: exact Hessian)."""
+    series, n2s, k, alpha = _half_angle_parts(w, n2)
+    return jnp.where(series, n2s * k * k, alpha * alpha)
 
 
 def angle_squared(q: ArrayLike) -> Scalar:
@@ -214,15 +251,16 @@ def angle_squared(q: ArrayLike) -> Scalar:
         [0. 8. 8. 8.]
     """
     q = quats("angle_squared", q=q)
-    w, x, y, z = C.unstack(q)
+    w, x, y, z, _ = rescale(*C.unstack(q))
     return 4.0 * _half_angle_sq(w, C.sumsq(x, y, z))
 
 
 def angle(q: ArrayLike) -> Scalar:
     """Rotation angle `θ = 2 atan2(‖v‖, |w|)` in `[0, π]`, shape `(...)`.
 
-    `q` and `-q` give the same angle; invariant to the scale of `q`. At the identity the angle
-    has a cone (like `|x|`); its gradient there is 0, the minimal-norm subgradient.
+    `q` and `-q` give the same angle; invariant to the scale of `q` at any magnitude. At the
+    identity the angle has a cone (like `|x|`) and at θ = π a ridge (the two sheets `±q` meet);
+    the gradient at both is exactly 0, the minimal-norm subgradient. Zero or NaN input: NaN.
 
     Examples:
         >>> import jaxquat as jq
@@ -230,15 +268,19 @@ def angle(q: ArrayLike) -> Scalar:
         3.0
     """
     q = quats("angle", q=q)
-    w, x, y, z = C.unstack(q)
+    w, x, y, z, _ = rescale(*C.unstack(q))
     return 2.0 * _half_angle(w, C.sumsq(x, y, z))
 
 
 def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
     """Geodesic distance `angle(b a*)` between two orientations, in `[0, π]`, shape `(...)`.
 
-    Sign-invariant (`a` and `-a` are the same orientation) and scale-invariant. Its gradient is
-    finite at `a == b` (0 there), so it is safe as a loss at a perfect prediction.
+    Sign-invariant (`a` and `-a` are the same orientation) and scale-invariant at any magnitude.
+    Its gradient is exactly 0 at a perfect match — `b` bit-identical to `a`, `−a`, or `a` times
+    a power of two (`2a`) — eager, under `jit` and under `vmap`: `vec(b a*)` is computed from
+    the difference `b ∓ a`, which is exactly 0 there whatever the compiler contracts. At
+    θ = π (`⟨a, b⟩ = 0`) the gradient is exactly 0 too (the minimal-norm subgradient of the
+    ridge). A zero or NaN input gives NaN.
 
     Examples:
         >>> import jaxquat as jq
@@ -248,14 +290,20 @@ def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
         1.0
     """
     a, b = quats("angle_between", a=a, b=b)
-    w, x, y, z = C.hamilton(C.unstack(b), C.unstack(conjugate(a)))
-    return 2.0 * _half_angle(w, C.sumsq(x, y, z))
+    w, v = _relative(a, b)
+    return 2.0 * _half_angle(w, C.sumsq(*v))
+
+
+def _relative(a, b):
+    """`(w, vec)` of `b a*` for `a`, `b` each rescaled: exact zeros at `b = ±a·2^k`."""
+    return C.relative_vector(rescale(*C.unstack(a))[:4], rescale(*C.unstack(b))[:4])
 
 
 def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
     """Squared geodesic distance `angle_between(a, b)²`, smooth (exact Hessian) at `a == b`.
 
-    The loss to use for second-order methods or Hessians at a perfect match.
+    The loss to use for second-order methods or Hessians at a perfect match. Same formulation
+    as `angle_between` (gradient exactly 0 at a match and at θ = π, any magnitude).
 
     Examples:
         >>> import jaxquat as jq
@@ -264,15 +312,16 @@ def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
         0.25
     """
     a, b = quats("angle_between_squared", a=a, b=b)
-    w, x, y, z = C.hamilton(C.unstack(b), C.unstack(conjugate(a)))
-    return 4.0 * _half_angle_sq(w, C.sumsq(x, y, z))
+    w, v = _relative(a, b)
+    return 4.0 * _half_angle_sq(w, C.sumsq(*v))
 
 
 def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Quat:
     """`[cos(θ/2), sin(θ/2) n̂]` with `n̂ = axis / ‖axis‖`, shape `broadcast(axis, angle)`.
 
     Args:
-        axis: `(..., 3)` rotation axis, normalised inside (a zero axis gives NaN, by policy).
+        axis: `(..., 3)` rotation axis, normalised inside at any magnitude (a zero, NaN or
+            inf axis gives NaN, by policy).
         angle: `(...)` angle θ in radians, right-hand rule about the axis.
 
     Examples:
@@ -281,18 +330,20 @@ def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Quat:
         [0. 0. 0. 1.]
     """
     axis, angle = prepare("from_axis_angle", axis=(axis, 3), angle=(angle, ()))
-    n2 = jnp.sum(axis * axis, axis=-1)
-    unit = axis / jnp.sqrt(n2)[..., None]
+    *a, _ = rescale(*C.unstack(axis))
+    n2 = C.sumsq(*a)
     half = 0.5 * angle
+    k = jnp.sin(half) / jnp.sqrt(n2)
     w = jnp.where(n2 > 0, jnp.cos(half), jnp.nan)  # zero axis: NaN in every component
-    return C.stack(w, *C.unstack(jnp.sin(half)[..., None] * unit))
+    return C.stack(w, *(k * c for c in a))
 
 
 def to_axis_angle(q: ArrayLike) -> tuple[Vec3, Scalar]:
     """`(axis, angle)` of the rotation: unit axis `(..., 3)`, angle `(...)` in `[0, π]`.
 
     `q` is canonicalised to `w ≥ 0` first, so the angle is the shortest. At θ = 0 the axis is
-    undefined; `[1, 0, 0]` is returned there, with zero (finite) gradient. The angle has a cone
+    undefined; `[1, 0, 0]` is returned there, with zero (finite) gradient. Scale-invariant at
+    any magnitude; the zero quaternion and NaN components give NaN in both outputs. The angle has a cone
     at θ = 0 like `|x|`, so neither output is differentiable there: use `to_rotvec`, which is
     smooth at the identity, when a derivative through θ = 0 is needed.
 
@@ -303,10 +354,11 @@ def to_axis_angle(q: ArrayLike) -> tuple[Vec3, Scalar]:
         [0.  0.6 0.8] 0.5
     """
     q = quats("to_axis_angle", q=q)
-    w, x, y, z = C.unstack(q)
+    w, x, y, z, _ = rescale(*C.unstack(q))
     n2 = C.sumsq(x, y, z)
     sign = jnp.where(w < 0, -1.0, 1.0).astype(q.dtype)
-    has_axis = n2 > 0
+    has_axis = n2 != 0  # not `n2 > 0`: NaN must reach the axis
     inv_n = 1.0 / jnp.sqrt(jnp.where(has_axis, n2, jnp.ones_like(n2)))
-    axis = C.stack(*(jnp.where(has_axis, sign * c * inv_n, d) for c, d in zip((x, y, z), (1, 0, 0))))
+    default = jnp.where(jnp.abs(w) > 0, 1.0, jnp.nan).astype(q.dtype)  # identity: x; zero, NaN: NaN
+    axis = C.stack(*(jnp.where(has_axis, sign * c * inv_n, d * default) for c, d in zip((x, y, z), (1, 0, 0))))
     return axis, 2.0 * _half_angle(w, n2)

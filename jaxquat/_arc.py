@@ -7,6 +7,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat
+from ._safe import rescale
 from ._shapes import prepare
 
 
@@ -25,7 +26,9 @@ def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
     `normalize([‖u‖‖v‖ + u·v, u × v])`: the rotation about `u × v` by the angle between them.
     Lengths are ignored. For antiparallel `u`, `v` every axis perpendicular to `u` is a
     shortest arc (of angle π); one is chosen by a fixed rule (the derivative there is
-    undefined). Zero vectors give NaN (policy). Alias: `from_two_vectors`.
+    undefined). Zero vectors give NaN (policy), as do NaN and inf components; lengths from the
+    smallest normal number to the largest finite one are exact (each vector is rescaled by a
+    power of two before squaring). Alias: `from_two_vectors`.
 
     Args:
         u: `(..., 3)` from-directions.
@@ -38,7 +41,8 @@ def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
         [0. 1. 0.]
     """
     u, v = prepare("shortest_arc", u=(u, 3), v=(v, 3))
-    cu, cv = C.unstack(u), C.unstack(v)
+    *cu, _ = rescale(*C.unstack(u))
+    *cv, _ = rescale(*C.unstack(v))
     k = jnp.sqrt(C.sumsq(*cu) * C.sumsq(*cv))
     w = k + sum(a * b for a, b in zip(cu, cv))
     axis = C.cross(cu, cv)

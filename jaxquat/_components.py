@@ -37,20 +37,43 @@ def hamilton(a, b):
     )
 
 
-def relative(a, b):
-    """Components of `b a*` grouped so that `a == b` gives an exactly zero vector part.
+def relative_vector(a, b):
+    """`(⟨a, b⟩, vec(b a*))`, the vector part exactly zero whenever `b == ±a` bit for bit.
 
-    `vec(b a*) = (a_w b_v − b_w a_v) − b_v × a_v`: each difference pairs the same two products,
-    so identical inputs cancel exactly (the plain Hamilton product leaves ~1e-17 of rounding,
-    which a cone such as the geodesic angle turns into an O(1) gradient at a perfect match).
+    `vec(b a*) = vec((b − c a) a*)` for every real `c` (because `a a* = ‖a‖²` is real); with
+    `c = sign⟨a, b⟩` the difference `d = b ∓ a` is exactly 0 for identical or antipodal inputs,
+    whatever the compiler does with the products (XLA contracts `x*y − z*w` into fused
+    multiply-adds under `jit`, which defeated an earlier grouping of the products and gave
+    `jit(grad(geodesic))(q, q)` a random O(1) gradient). Both choices of `c` are the same
+    polynomial in `(a, b)`, so the switch at `⟨a, b⟩ = 0` is seamless, derivatives included.
+    Inputs rescaled by `_safe.rescale` first make `(q, 2q)` bit-identical too.
+
+    `vec(d a*) = a_w d_v − d_w a_v − d_v × a_v`.
     """
     aw, ax, ay, az = a
-    bw, bx, by, bz = b
+    dot = aw * b[0] + ax * b[1] + ay * b[2] + az * b[3]
+    c = jnp.where(dot < 0, -1.0, 1.0).astype(dot.dtype)
+    dw, dx, dy, dz = (bi - c * ai for ai, bi in zip(a, b))
+    cx, cy, cz = cross((dx, dy, dz), (ax, ay, az))
+    return dot, (aw * dx - dw * ax - cx, aw * dy - dw * ay - cy, aw * dz - dw * az - cz)
+
+
+def matrix_entries(w, x, y, z):
+    """The 9 entries `((m00, m01, m02), …)` of the rotation matrix of `q = [w, x, y, z]`.
+
+    `R = I + 2w [u]× + 2 [u]×²` for unit `q = [w, u]`, with `2/‖q‖²` in place of 2 so that a
+    non-zero `q` of any norm gives the matrix of `q/‖q‖` (pass components rescaled by
+    `_safe.rescale`: `‖q‖²` overflows float32 above 1.8e19). Shared by `to_matrix` and by
+    `rotate` of many points by one quaternion, which forms the matrix once.
+    """
+    s = 2.0 / sumsq(w, x, y, z)
+    xx, yy, zz = s * x * x, s * y * y, s * z * z
+    xy, xz, yz = s * x * y, s * x * z, s * y * z
+    wx, wy, wz = s * w * x, s * w * y, s * w * z
     return (
-        aw * bw + ax * bx + ay * by + az * bz,
-        (aw * bx - bw * ax) - (by * az - bz * ay),
-        (aw * by - bw * ay) - (bz * ax - bx * az),
-        (aw * bz - bw * az) - (bx * ay - by * ax),
+        (1.0 - yy - zz, xy - wz, xz + wy),
+        (xy + wz, 1.0 - xx - zz, yz - wx),
+        (xz - wy, yz + wx, 1.0 - xx - yy),
     )
 
 

@@ -9,7 +9,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat, Vec3
-from ._safe import sqrt0
+from ._safe import rescale, sqrt0
 from ._shapes import prepare, quats
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
@@ -72,6 +72,8 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     first carries the whole rotation about the merged axis, SciPy's convention. The rotation
     round-trips to rounding error: `from_euler(to_euler(q, s), s) == ±q`. Gradients are finite
     everywhere and correct away from gimbal lock (where the angles are not differentiable).
+    Invariant to the scale of `q` at any magnitude (rescaled by a power of two first); the zero
+    quaternion and NaN or inf components give NaN in all three angles.
 
     Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
@@ -87,7 +89,7 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     if symmetric:
         k = 3 - i - j
     sign = (i - j) * (j - k) * (k - i) // 2
-    w, *v = C.unstack(q)
+    w, *v, _ = rescale(*C.unstack(q))
     if symmetric:
         a, b, c, d = w, v[i], v[j], v[k] * sign
     else:
@@ -104,4 +106,7 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     if not symmetric:
         third, second = third * sign, second - jnp.pi / 2
     out = (first, second, third) if extrinsic else (third, second, first)
-    return C.stack(*((x + jnp.pi) % (2 * jnp.pi) - jnp.pi for x in out))
+    # a² + b² + c² + d² is ‖q‖² (or 2‖q‖²): False for the zero quaternion and for NaN, which the
+    # atan2s and the lock tests above would otherwise turn into finite angles
+    valid = cd + ab > 0
+    return C.stack(*(jnp.where(valid, (x + jnp.pi) % (2 * jnp.pi) - jnp.pi, jnp.nan) for x in out))

@@ -13,7 +13,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat
-from ._safe import atan_ratio, sinc_cos_sq
+from ._safe import atan_ratio, rescale, sinc_cos_sq
 from ._shapes import prepare, quats
 
 
@@ -47,6 +47,8 @@ def log(q: ArrayLike) -> Quat:
     branch, so `exp(log q) == q` for every non-zero q. On the negative real axis
     (`q = [-r, 0, 0, 0]`) the axis is undefined; the branch `[ln r, π, 0, 0]` is returned.
     The zero quaternion gives NaN (policy). Smooth, with exact derivatives, at `v = 0`, `w > 0`.
+    Exact at any magnitude: `q` is rescaled by a power of two `2^-k` before squaring, and
+    `ln‖q‖ = ½ ln‖q 2^-k‖² + ln 2^k`; NaN or inf components give NaN.
 
     Examples:
         >>> import jaxquat as jq
@@ -54,14 +56,14 @@ def log(q: ArrayLike) -> Quat:
         [0.  0.  0.5 0. ]
     """
     q = quats("log", q=q)
-    w, *v = C.unstack(q)
+    w, *v, unscale = rescale(*C.unstack(q))
     n2 = C.sumsq(*v)
     r2 = w * w + n2
     k = atan_ratio(n2, w)
     on_negative_axis = (n2 == 0) & (w < 0)
     k = jnp.where(on_negative_axis, 0.0, k)
     pi_x = jnp.where(on_negative_axis, jnp.pi, 0.0).astype(q.dtype)
-    out = C.stack(0.5 * jnp.log(r2), k * v[0] + pi_x, k * v[1], k * v[2])
+    out = C.stack(0.5 * jnp.log(r2) + jnp.log(unscale), k * v[0] + pi_x, k * v[1], k * v[2])
     return jnp.where((r2 > 0)[..., None], out, jnp.nan)
 
 

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
 from ._algebra import Quat
+from ._eig import top_eigh
+from ._procrustes import horn_matrix
+from ._safe import power_of_two_scale, rescale
 from ._shapes import prepare, quats
 
 Matrix = Float[Array, "*batch 3 3"]
@@ -16,7 +21,8 @@ def to_matrix(q: ArrayLike) -> Matrix:
     """3×3 rotation matrix `R` with `R v = rotate(q, v)`, shape `(..., 3, 3)`.
 
     `R = I + 2w [u]× + 2 [u]×²` for unit `q = [w, u]`; computed with `2/‖q‖²` in place of 2,
-    so a non-unit (non-zero) `q` gives the matrix of `normalize(q)`.
+    so a non-unit (non-zero) `q` of any magnitude gives the matrix of `normalize(q)` (it is
+    rescaled by a power of two before squaring). Zero, NaN or inf input gives NaN.
 
     Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
@@ -26,56 +32,122 @@ def to_matrix(q: ArrayLike) -> Matrix:
          [ 0.  0.  1.]]
     """
     q = quats("to_matrix", q=q)
-    w, x, y, z = C.unstack(q)
-    s = 2.0 / C.sumsq(w, x, y, z)
-    xx, yy, zz = s * x * x, s * y * y, s * z * z
-    xy, xz, yz = s * x * y, s * x * z, s * y * z
-    wx, wy, wz = s * w * x, s * w * y, s * w * z
-    rows = (
-        (1.0 - yy - zz, xy - wz, xz + wy),
-        (xy + wz, 1.0 - xx - zz, yz - wx),
-        (xz - wy, yz + wx, 1.0 - xx - yy),
+    *c, _ = rescale(*C.unstack(q))
+    return jnp.stack([C.stack(*r) for r in C.matrix_entries(*c)], axis=-2)
+
+
+def _entries(m):
+    return [[m[..., i, j] for j in range(3)] for i in range(3)]
+
+
+def _shepperd(m):
+    """Shepperd's quaternion of a rotation matrix, canonical (`w ≥ 0`); see `from_matrix`.
+
+    The candidate with the largest diagonal term is picked by a three-comparison tournament
+    (pairs, then winners) and the `w ≥ 0` sign is folded into the normalising scale: jaxlie's
+    case choice in jaxquat's layout, measured 2.3× faster than an `argmax` and `select`.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = _entries(m)
+    cand = (
+        (1.0 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01),
+        (m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20),
+        (m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21),
+        (m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22),
     )
-    return jnp.stack([C.stack(*r) for r in rows], axis=-2)
+    d = [c[k] for k, c in enumerate(cand)]
+    first, second = d[0] >= d[1], d[2] >= d[3]
+    q01 = [jnp.where(first, a, b) for a, b in zip(cand[0], cand[1])]
+    q23 = [jnp.where(second, a, b) for a, b in zip(cand[2], cand[3])]
+    pick = jnp.maximum(d[0], d[1]) >= jnp.maximum(d[2], d[3])
+    q = [jnp.where(pick, a, b) for a, b in zip(q01, q23)]
+    scale = jnp.where(q[0] < 0, -1.0, 1.0).astype(q[0].dtype) / jnp.sqrt(C.sumsq(*q))
+    return C.stack(*(scale * c for c in q))
+
+
+def nearest_quaternion(m):
+    """Unit quaternion (`w ≥ 0`) of the rotation nearest to `m` in the Frobenius norm.
+
+    The top eigenvector of Horn's matrix of `mᵀ` (Bar-Itzhack 2000): `U diag(1, 1, det UVᵀ) Vᵀ`
+    of `m = U Σ Vᵀ`, with an exact, finite derivative at repeated singular values (see
+    `jaxquat._representations`). `m` is rescaled by a power of two first (the answer does not
+    depend on a positive scale; the eigen-solver squares entries).
+    """
+    scale, _ = power_of_two_scale(jnp.max(jnp.abs(m), axis=(-2, -1)))
+    m = m * scale[..., None, None]
+    _, q, _ = top_eigh(horn_matrix(jnp.swapaxes(m, -1, -2)))
+    return jnp.where(q[..., :1] < 0, -q, q)
+
+
+@jax.custom_jvp
+def _from_rotation(m):
+    """Shepperd on a rotation matrix, with the derivative of the projection `nearest_quaternion`.
+
+    Shepperd's formula is exact on SO(3) but, extended off it, is not the nearest rotation:
+    its derivative in directions leaving SO(3) differs from the projection's. `from_matrix` is
+    the projection everywhere, so this fast path takes the projection's derivatives (first
+    and, by differentiating this rule, higher orders) and keeps Shepperd's fast value.
+    """
+    return _shepperd(m)
+
+
+@_from_rotation.defjvp
+def _from_rotation_jvp(primals, tangents):
+    (m,), (dm,) = primals, tangents
+    q = _from_rotation(m)
+    qn, dq = jax.jvp(nearest_quaternion, (m,), (dm,))
+    same = jnp.sum(q * qn, axis=-1, keepdims=True) >= 0  # the sign at w = 0 is the only freedom
+    return q, jnp.where(same, dq, -dq)
+
+
+def _det(m):
+    (a, b, c), (d, e, f), (g, h, i) = _entries(m)
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+def _is_rotation(m):
+    """Per matrix: orthonormal to `64 eps` (`max |MᵀM − I|`) with `det > 0`; False for NaN."""
+    cols = [[m[..., i, j] for i in range(3)] for j in range(3)]
+    gram = [sum(a * b for a, b in zip(cols[i], cols[j])) - (1.0 if i == j else 0.0) for i in range(3) for j in range(i, 3)]
+    dev = jnp.max(jnp.stack([jnp.abs(g) for g in gram]), axis=0)
+    return (dev <= 64 * jnp.finfo(m.dtype).eps) & (_det(m) > 0)
 
 
 def from_matrix(m: ArrayLike) -> Quat:
-    """Unit quaternion (canonical, `w ≥ 0`) of a 3×3 rotation matrix, shape `(..., 4)`.
+    """Unit quaternion (canonical, `w ≥ 0`) of the rotation nearest to a 3×3 matrix, `(..., 4)`.
 
-    Shepperd's method: the four vectors `4 q_k q` (k = w, x, y, z) are formed from sums and
-    differences of entries, and the one with the largest diagonal term `4 q_k²` (the largest of
-    `1 + tr`, `1 + 2 m00 − tr`, …) is normalised; it is never small (≥ 1 for a rotation), so the
-    result is exact at and near 180°, where `(m21 − m12)/(4w)` formulas divide by ~0. The
-    choice between branches is a `where`, so the output and its gradient are finite everywhere;
-    for a rotation matrix all four candidates agree, so the function is smooth across switches.
-    The sign is then canonicalised (`w ≥ 0`), as SciPy does, so smooth paths away from 180°
-    never flip sign (jaxlie returns `w < 0` for 37.5 % of rotations).
+    Rotation matrices (orthonormal to 64 float eps, `det > 0`) take Shepperd's method: the four
+    vectors `4 q_k q` (k = w, x, y, z) are formed from sums and differences of entries, and the
+    one with the largest diagonal term `4 q_k²` (the largest of `1 + tr`, `1 + 2 m00 − tr`, …)
+    is normalised; it is never small (≥ 1 for a rotation), so the result is exact at and near
+    180°, where `(m21 − m12)/(4w)` formulas divide by ~0. The sign is canonicalised (`w ≥ 0`), as
+    SciPy does, so smooth paths away from 180° never flip sign (jaxlie returns `w < 0` for
+    37.5 % of rotations).
     > S. W. Shepperd, "Quaternion from rotation matrix", J. Guidance and Control 1(3), 1978.
 
-    Non-orthonormal input: the result is the normalised candidate, close to the quaternion of
-    the nearest rotation when `m` is close to orthonormal; it is not a projection. For a matrix
-    far from SO(3) (e.g. a noisy estimate), project first (`jaxquat.fit.rotation` or SVD).
+    Other matrices with `det > 0` give the nearest rotation in the Frobenius norm (as SciPy's
+    `from_matrix`: `U Vᵀ` of the SVD; here the top eigenvector of Horn's matrix, as `from_9d`),
+    so a scaled or sheared rotation gives the rotation. `det ≤ 0` (reflections, singular
+    matrices) and NaN or inf entries give NaN (SciPy raises; that cannot happen under `jit`).
+    A batch whose matrices are all rotations runs only Shepperd's method (a `lax.cond` on the
+    whole batch); otherwise the eigen-solver runs on the batch. Gradients are those of the
+    nearest-rotation map everywhere (on rotations too: Shepperd's own derivative off SO(3)
+    differs), finite wherever the output is.
 
     Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> m = jnp.diag(jnp.array([1.0, -1.0, -1.0]))  # 180° about x
         >>> print(jq.from_matrix(m))
         [0. 1. 0. 0.]
+        >>> print(jq.from_matrix(0.5 * m))  # not a rotation: the nearest one
+        [0. 1. 0. 0.]
+        >>> print(jq.from_matrix(jnp.diag(jnp.array([1.0, 1.0, -1.0]))))  # a reflection
+        [nan nan nan nan]
     """
     m = prepare("from_matrix", m=(m, (3, 3)))
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = ([m[..., i, j] for j in range(3)] for i in range(3))
-    candidates = (
-        (1.0 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01),
-        (m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20),
-        (m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21),
-        (m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22),
-    )
-    diag = [c[k] for k, c in enumerate(candidates)]
-    best = jnp.argmax(jnp.stack(diag, axis=0), axis=0)
-    q = tuple(
-        jnp.select([best == k for k in range(3)], [candidates[k][i] for k in range(3)], candidates[3][i])
-        for i in range(4)
-    )
-    q = jnp.stack(q, axis=-1)
-    q = q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
-    return jnp.where(q[..., :1] < 0, -q, q)
+    ok = _is_rotation(m)
+
+    def general(m):
+        q = jnp.where(ok[..., None], _from_rotation(m), nearest_quaternion(m))
+        return jnp.where((_det(m) > 0)[..., None], q, jnp.nan)
+
+    return lax.cond(jnp.all(ok), _from_rotation, general, m)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._algebra import Quat
+from ._algebra import Quat, batch_tuple
 from ._shapes import float_dtype
 
 
-def random(key: jax.Array, shape: tuple[int, ...] = (), dtype=None) -> Quat:
+def random(key: jax.Array, shape: int | tuple[int, ...] = (), dtype=None) -> Quat:
     """Unit quaternions uniform over SO(3), shape `shape + (4,)`, canonical sign (`w ≥ 0`).
 
     A standard normal 4-vector, normalised, is uniform on the 3-sphere (the Gaussian is
@@ -19,7 +19,7 @@ def random(key: jax.Array, shape: tuple[int, ...] = (), dtype=None) -> Quat:
 
     Args:
         key: a `jax.random` key.
-        shape: leading (batch) shape.
+        shape: leading (batch) shape; an int `n` means `(n,)`, as in NumPy.
         dtype: floating dtype (default float dtype when None).
 
     Examples:
@@ -29,7 +29,7 @@ def random(key: jax.Array, shape: tuple[int, ...] = (), dtype=None) -> Quat:
         (1000, 4) True
     """
     dtype = float_dtype(0.0) if dtype is None else jnp.dtype(dtype)
-    g = jax.random.normal(key, tuple(shape) + (4,), dtype=dtype)
+    g = jax.random.normal(key, batch_tuple(shape) + (4,), dtype=dtype)
     n = jnp.sqrt(jnp.sum(g * g, axis=-1, keepdims=True))
     q = g / jnp.maximum(n, jnp.finfo(dtype).tiny)
     return jnp.where(q[..., :1] < 0, -q, q)

@@ -26,18 +26,21 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from . import _components as C
 from ._algebra import Quat
-from ._eig import top_eigh
-from ._matrix import Matrix, from_matrix, to_matrix
-from ._procrustes import horn_matrix
-from ._shapes import prepare
+from ._matrix import Matrix, _shepperd, nearest_quaternion, to_matrix
+from ._safe import rescale
+from ._shapes import prepare, quats
 
 Vec6 = Float[Array, "*batch 6"]
 Vec9 = Float[Array, "*batch 9"]
 
 
 def _unit(v):
-    return v / jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True))
+    """`v / ‖v‖` at any magnitude (rescaled by a power of two before squaring)."""
+    *c, _ = rescale(*C.unstack(v))
+    n = jnp.sqrt(C.sumsq(*c))
+    return C.stack(*(ci / n for ci in c))
 
 
 def matrix_from_6d(x: ArrayLike) -> Matrix:
@@ -45,7 +48,8 @@ def matrix_from_6d(x: ArrayLike) -> Matrix:
 
     `b₁ = a₁/‖a₁‖`, `b₂ = (a₂ − (b₁·a₂) b₁)/‖…‖`, `b₃ = b₁ × b₂`; the columns of the result are
     `b₁, b₂, b₃`. Smooth wherever `a₁ ≠ 0` and `a₂ ∦ a₁`; a zero or parallel pair has no
-    rotation and gives NaN (policy, as `normalize` of zero).
+    rotation and gives NaN (policy, as `normalize` of zero), as do NaN and inf entries.
+    Invariant to the scale of `a₁` and of `a₂` at any magnitude.
 
     Examples:
         >>> import jaxquat as jq
@@ -83,7 +87,7 @@ def from_6d(x: ArrayLike) -> Quat:
         [0.707107 0.       0.       0.707107]
     """
     prepare("from_6d", x=(x, 6))
-    return from_matrix(matrix_from_6d(x))
+    return _shepperd(matrix_from_6d(x))  # a rotation by construction: no projection needed
 
 
 def to_6d(q: ArrayLike) -> Vec6:
@@ -94,13 +98,7 @@ def to_6d(q: ArrayLike) -> Vec6:
         >>> print(jq.to_6d(jq.identity()))
         [1. 0. 0. 0. 1. 0.]
     """
-    return matrix_to_6d(to_matrix(q))
-
-
-def _nearest(m):
-    """Top eigenpair of Horn's matrix of `Mᵀ`: the quaternion of the rotation nearest to M."""
-    _, q, _ = top_eigh(horn_matrix(jnp.swapaxes(m, -1, -2)))
-    return jnp.where(q[..., :1] < 0, -q, q)
+    return matrix_to_6d(to_matrix(quats("to_6d", q=q)))
 
 
 def from_9d(x: ArrayLike) -> Quat:
@@ -109,7 +107,7 @@ def from_9d(x: ArrayLike) -> Quat:
     "Nearest" in the Frobenius norm, `argmin_R ‖R − M‖_F` over SO(3) (the special orthogonal
     Procrustes solution `U diag(1, 1, det UVᵀ) Vᵀ` of `M = U Σ Vᵀ`), computed as the top
     eigenvector of Horn's 4×4 matrix of `Mᵀ`: finite, exact gradients at repeated singular
-    values (see the module docstring). Invariant to a positive scale of `M`.
+    values (see the module docstring). Invariant to a positive scale of `M`, at any magnitude.
 
     Args:
         x: `(..., 9)`, a 3×3 matrix flattened row-major (a network output, typically).
@@ -120,7 +118,7 @@ def from_9d(x: ArrayLike) -> Quat:
         [1. 0. 0. 0.]
     """
     x = prepare("from_9d", x=(x, 9))
-    return _nearest(x.reshape(x.shape[:-1] + (3, 3)))
+    return nearest_quaternion(x.reshape(x.shape[:-1] + (3, 3)))
 
 
 def matrix_from_9d(x: ArrayLike) -> Matrix:
@@ -134,7 +132,7 @@ def matrix_from_9d(x: ArrayLike) -> Matrix:
         True
     """
     x = prepare("matrix_from_9d", x=(x, 9))
-    return to_matrix(_nearest(x.reshape(x.shape[:-1] + (3, 3))))
+    return to_matrix(nearest_quaternion(x.reshape(x.shape[:-1] + (3, 3))))
 
 
 def to_9d(q: ArrayLike) -> Vec9:
@@ -145,5 +143,5 @@ def to_9d(q: ArrayLike) -> Vec9:
         >>> print(jq.to_9d(jq.identity()))
         [1. 0. 0. 0. 1. 0. 0. 0. 1.]
     """
-    m = to_matrix(q)
+    m = to_matrix(quats("to_9d", q=q))
     return m.reshape(m.shape[:-2] + (9,))

@@ -7,7 +7,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat, Vec3
-from ._safe import atan_ratio, sinc_cos_sq
+from ._safe import atan_ratio, rescale, sinc_cos_sq
 from ._shapes import prepare, quats
 
 
@@ -33,7 +33,8 @@ def to_rotvec(q: ArrayLike) -> Vec3:
 
     `2 atan2(‖v‖, |w|) / ‖v‖ · sign(w) v` for `q = [w, v]`, scale-invariant in `q`. Smooth at
     the identity (derivative `2 I` with respect to `v`); at θ = π the vector's sign is that of
-    the input's `v` (both `±π n̂` are the same rotation). The zero quaternion gives NaN.
+    the input's `v` (both `±π n̂` are the same rotation). Exact at any magnitude of `q`
+    (rescaled by a power of two before squaring); the zero quaternion, NaN and inf give NaN.
 
     Examples:
         >>> import jaxquat as jq
@@ -41,7 +42,7 @@ def to_rotvec(q: ArrayLike) -> Vec3:
         [0. 2. 0.]
     """
     q = quats("to_rotvec", q=q)
-    w, *v = C.unstack(q)
+    w, *v, _ = rescale(*C.unstack(q))
     n2 = C.sumsq(*v)
     sign = jnp.where(w < 0, -1.0, 1.0).astype(q.dtype)
     k = 2.0 * sign * atan_ratio(n2, jnp.abs(w))

@@ -17,7 +17,11 @@ near zero: `jnp.sinc''` is -128 instead of -1/3 at x = 1e-9.
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
+from jax import lax
 
 
 def series_threshold(dtype) -> float:
@@ -51,7 +55,7 @@ def atan2_nonneg(n, w):
     aw = jnp.abs(w)
     steep = n > aw
     num, den = jnp.where(steep, aw, n), jnp.where(steep, n, aw)
-    ratio = num / jnp.where(den > 0, den, jnp.ones_like(den))
+    ratio = num / jnp.where(den == 0, jnp.ones_like(den), den)  # `den > 0` would turn NaN into 1
     first = _atan_unit(ratio.astype(jnp.float32)).astype(n.dtype)
     folded = jnp.where(steep, jnp.pi / 2 - first, first)
     return jnp.where(w < 0, jnp.pi - folded, folded)
@@ -105,18 +109,83 @@ def atan_ratio(n2, w):
     w_series = jnp.where(use_series, w, jnp.ones_like(w))
     r2 = jnp.where(use_series, n2, jnp.zeros_like(n2)) / (w_series * w_series)
     series = _horner(r2, _ATAN) / w_series
-    singular = (n2 == 0) & ~w_pos
+    singular = (n2 == 0) & (w <= 0)  # not `~w_pos`: a NaN w must stay NaN, not become inf
     n = jnp.sqrt(jnp.where(use_series | singular, jnp.ones_like(n2), n2))
     closed = jnp.where(singular, jnp.inf, atan2_nonneg(n, w) / n)
     return jnp.where(use_series, series, closed)
 
 
+@jax.custom_jvp
+def abs0(x):
+    """`|x|` whose derivative at 0 is 0 (the minimal-norm subgradient; `jnp.abs` gives 1 there).
+
+    Used where `|w|` folds the double cover (`q` and `−q`): at `w = 0` (θ = π) the angle has a
+    ridge, and the derivative 1 would return the one-sided slope of one sheet only.
+    """
+    return jnp.abs(x)
+
+
+@abs0.defjvp
+def _abs0_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    return jnp.abs(x), jnp.sign(x) * t
+
+
 def sqrt0(s):
-    """`sqrt(s)` whose derivative at s = 0 is 0 (the minimal-norm subgradient), not inf."""
-    positive = s > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, s, jnp.ones_like(s))), 0.0)
+    """`sqrt(s)` whose derivative at s = 0 is 0 (the minimal-norm subgradient), not inf.
+
+    The guard is `s == 0`, not `s > 0`: a NaN `s` must give NaN (`NaN > 0` is False, which would
+    return 0: `norm([nan, 0, 0, 0])` was 0 and a NaN network output scored a perfect loss).
+    """
+    zero = s == 0
+    return jnp.where(zero, jnp.zeros_like(s), jnp.sqrt(jnp.where(zero, jnp.ones_like(s), s)))
 
 
 def safe_norm(x, axis=-1):
-    """Euclidean norm along `axis` with gradient 0 (not NaN) at the origin."""
-    return sqrt0(jnp.sum(x * x, axis=axis))
+    """Euclidean norm along `axis` with gradient 0 (not NaN) at the origin, at any magnitude."""
+    *scaled, unscale = rescale(*jnp.moveaxis(x, axis, 0))
+    return sqrt0(functools.reduce(jnp.add, (c * c for c in scaled))) * unscale
+
+
+_INT = {16: jnp.int16, 32: jnp.int32, 64: jnp.int64}
+
+
+def rescale(*components):
+    """`(*components · 2^-k, 2^k)` with `2^k` the power of two that brings the largest `|c|` to [1, 2).
+
+    The one shared remedy for squares that overflow or underflow (float32 squares overflow
+    above 1.8e19 and underflow below 1e-19; `rotate(1e20 q, v)` returned `v` unrotated): every
+    function that squares components of an input it is invariant (or homogeneous) to the scale
+    of calls this first, as `hypot` does. Multiplying by a power of two is exact, so the scaled
+    components carry the same bits of mantissa, and `q` and `2q` scale to bit-identical values
+    (which keeps distances from the difference `b − a` exactly 0 at `(q, 2q)`). The scale is a
+    constant for autodiff (`stop_gradient`): a scale-invariant `f(q · c)` has exactly the
+    gradient of `f` at `q`, and a homogeneous one (`norm = 2^k ‖q 2^-k‖`) too.
+
+    The scale is built from the exponent bits of `max |c|` (integer arithmetic, no `log2`,
+    `frexp` or divide): `2^-k` has exponent field `2·bias − e`, `2^k` has `e`, with `e` clipped to
+    `[0, 2·bias − 1]` so both stay normal numbers (XLA:CPU flushes subnormals to zero): the
+    largest finite inputs scale to [2, 4) instead of [1, 2), zero and subnormal maxima keep a
+    scale of `2^bias`, and inf/NaN maxima keep inf/NaN (NaN propagates).
+
+    Args:
+        components: arrays of one floating dtype, broadcast against each other.
+
+    Returns:
+        The scaled components, then `unscale = 2^k` (multiply a homogeneous result by it).
+    """
+    big = functools.reduce(jnp.maximum, (jnp.abs(c) for c in components))
+    scale, unscale = power_of_two_scale(big)
+    return (*(c * scale for c in components), unscale)
+
+
+def power_of_two_scale(big):
+    """`(2^-k, 2^k)` bringing `big ≥ 0` to [1, 2) (see `rescale`); constants for autodiff."""
+    dtype = big.dtype
+    info = jnp.finfo(dtype)
+    itype, nmant = _INT[info.bits], info.nmant
+    bias = (1 << (info.bits - nmant - 2)) - 1  # 127 for float32, 1023 for float64
+    bits = lax.bitcast_convert_type(lax.stop_gradient(big), itype)
+    e = jnp.minimum(bits & ((2 * bias + 1) << nmant), (2 * bias - 1) << nmant)  # exponent field
+    scale = lax.bitcast_convert_type(jnp.asarray(2 * bias << nmant, itype) - e, dtype)
+    return scale, lax.bitcast_convert_type(e, dtype)

@@ -66,7 +66,9 @@ def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometri
 
     `sin((1 − t) ω)/sin ω · q0 + sin(t ω)/sin ω · q1'`, `q1' = ±q1` with `⟨q0, q1'⟩ ≥ 0`.
     Constant angular speed; `t` outside [0, 1] extrapolates along the same great circle.
-    Inputs are expected to be unit quaternions (the result then is unit).
+    Inputs are expected to be unit quaternions (the result then is unit). A zero quaternion,
+    or NaN in any input (`t` included), gives NaN in every component; so do inputs whose
+    squared norms overflow (slerp does not rescale: it is not scale-invariant).
 
     Args:
         q0: `(..., 4)` start orientations.
@@ -99,6 +101,10 @@ def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometri
     d2 = C.sumsq(*(a - b for a, b in zip(c0, c1)))
     s2 = C.sumsq(*(a + b for a, b in zip(c0, c1)))
     k0, k1 = _slerp_weights(d2, s2, t)
+    # A zero endpoint leaves d2 = s2 (ω = π/2) and a finite, wrong result: NaN instead (also
+    # for NaN endpoints, whose `> 0` is False). Folding it into k0 keeps the output one fusion.
+    valid = (C.sumsq(*c0) > 0) & (C.sumsq(*c1) > 0)
+    k0 = jnp.where(valid, k0, jnp.nan)
     return C.stack(*(k0 * a + k1 * b for a, b in zip(c0, c1)))
 
 

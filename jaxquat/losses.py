@@ -14,13 +14,15 @@ and keeps float32/float64. Which to choose, by the behaviour of the gradient:
 
 "Cone" and "kink" are properties of the function, not of the code: θ is not differentiable at
 θ = 0 (it behaves as `|δ|`), and at θ = π it is a maximum reached from both sides of the
-double cover. There jaxquat returns the minimal-norm subgradient, 0, never NaN, wherever the
-relative rotation is exactly the identity; inputs equal only up to rounding (a jitted product
-may contract into FMAs) are a point 1e-16 away, where the gradient of a cone has its full slope
-in some direction. For Hessians, Gauss–Newton, or a gradient that vanishes smoothly at a
-perfect match, use a squared loss. All losses are invariant to the scale of non-zero inputs
-(unnormalised network
-outputs are fine), except where noted.
+double cover. There jaxquat returns the minimal-norm subgradient, exactly 0, never NaN: at
+θ = 0 whenever `p` is bit-identical to `q`, `−q` or `q` times a power of two (the relative
+rotation is computed from the difference `p ∓ q`, exactly 0 there whatever XLA contracts into
+fused multiply-adds, eager, under `jit` and under `vmap`), and at exactly θ = π. Inputs equal
+only up to rounding are a point 1e-16 away, where the gradient of a cone has its full slope in
+some direction. For Hessians, Gauss–Newton, or a gradient that vanishes smoothly at a perfect
+match, use a squared loss. All losses are invariant to the scale of non-zero inputs at any
+magnitude, from the smallest normal number to the largest finite one (unnormalised network
+outputs are fine); a zero quaternion or a NaN component gives NaN (never a perfect score).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
 from ._algebra import angle_between, angle_between_squared, rotate
-from ._safe import sqrt0
+from ._safe import rescale, sqrt0
 from ._shapes import batch_shape, prepare, quats
 
 Scalar = Float[Array, "*batch"]
@@ -80,10 +82,11 @@ def quaternion_distance(q: ArrayLike, p: ArrayLike) -> Scalar:
 
 def _sin_sq_half(q, p):
     # ‖q‖²‖p‖² − ⟨q, p⟩² = ‖vec(p q*)‖² (Lagrange's identity): summing squares of the vector part
-    # keeps full relative precision as θ → 0, where `1 − ⟨q̂, p̂⟩²` cancels to ~eps/θ².
-    qc, pc = C.unstack(q), C.unstack(p)
-    _, x, y, z = C.relative(qc, pc)
-    return C.sumsq(x, y, z) / (C.sumsq(*qc) * C.sumsq(*pc))
+    # keeps full relative precision as θ → 0, where `1 − ⟨q̂, p̂⟩²` cancels to ~eps/θ². Rescaled
+    # inputs keep the squares finite; `relative_vector` makes the vector exactly 0 at a match.
+    qc, pc = rescale(*C.unstack(q))[:4], rescale(*C.unstack(p))[:4]
+    _, v = C.relative_vector(qc, pc)
+    return C.sumsq(*v) / (C.sumsq(*qc) * C.sumsq(*pc))
 
 
 def chordal_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
