@@ -64,6 +64,7 @@ def _shepperd(m):
     return C.stack(*(scale * c for c in q))
 
 
+@jax.jit  # an eigen-solve: eager op-by-op dispatch of it (check_grads, notebooks) took minutes
 def nearest_quaternion(m):
     """Unit quaternion (`w ≥ 0`) of the rotation nearest to `m` in the Frobenius norm.
 
@@ -78,14 +79,27 @@ def nearest_quaternion(m):
     return jnp.where(q[..., :1] < 0, -q, q)
 
 
+def _newton_schulz(x):
+    """One Newton–Schulz step `X (3I − XᵀX) / 2` towards the polar factor of `X`.
+
+    It commutes with the polar decomposition `X = U S` (`U f(S)`, `f(S) = S (3I − S²)/2`) and
+    `f(S) − I = O((S − I)²)`: two steps leave `U` up to `O(‖S − I‖⁴)`.
+    """
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=x.dtype), x.shape)
+    return 0.5 * x @ (3.0 * eye - jnp.swapaxes(x, -1, -2) @ x)
+
+
 @jax.custom_jvp
 def _from_rotation(m):
-    """Shepperd on a rotation matrix, with the derivative of the projection `nearest_quaternion`.
+    """Shepperd on a rotation matrix, with the derivatives of the nearest-rotation map.
 
     Shepperd's formula is exact on SO(3) but, extended off it, is not the nearest rotation:
-    its derivative in directions leaving SO(3) differs from the projection's. `from_matrix` is
-    the projection everywhere, so this fast path takes the projection's derivatives (first
-    and, by differentiating this rule, higher orders) and keeps Shepperd's fast value.
+    its derivative in directions leaving SO(3) differs from the projection's, which is what
+    `from_matrix` computes everywhere. The derivative rule differentiates
+    `Shepperd(NS(NS(m)))` instead (two Newton–Schulz steps): it agrees with
+    `Shepperd(polar factor of m)` to `O(‖m − R‖⁴)` near a rotation `R`, so its first and second
+    derivatives (the rule is differentiated again for Hessians) are the projection's, at the
+    cost of a few 3×3 products and only when differentiating; the value stays Shepperd's.
     """
     return _shepperd(m)
 
@@ -94,8 +108,8 @@ def _from_rotation(m):
 def _from_rotation_jvp(primals, tangents):
     (m,), (dm,) = primals, tangents
     q = _from_rotation(m)
-    qn, dq = jax.jvp(nearest_quaternion, (m,), (dm,))
-    same = jnp.sum(q * qn, axis=-1, keepdims=True) >= 0  # the sign at w = 0 is the only freedom
+    qp, dq = jax.jvp(lambda x: _shepperd(_newton_schulz(_newton_schulz(x))), (m,), (dm,))
+    same = jnp.sum(q * qp, axis=-1, keepdims=True) >= 0  # the sign at w = 0 is the only freedom
     return q, jnp.where(same, dq, -dq)
 
 
@@ -143,7 +157,11 @@ def from_matrix(m: ArrayLike) -> Quat:
         >>> print(jq.from_matrix(jnp.diag(jnp.array([1.0, 1.0, -1.0]))))  # a reflection
         [nan nan nan nan]
     """
-    m = prepare("from_matrix", m=(m, (3, 3)))
+    return _from_matrix(prepare("from_matrix", m=(m, (3, 3))))
+
+
+@jax.jit
+def _from_matrix(m):
     ok = _is_rotation(m)
 
     def general(m):
