@@ -40,7 +40,22 @@ def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
         >>> print(jq.rotate(q, [1.0, 0.0, 0.0]))
         [0. 1. 0.]
     """
-    u, v = prepare("shortest_arc", u=(u, 3), v=(v, 3))
+    return _shortest_arc("shortest_arc", u, v)
+
+
+def from_two_vectors(u: ArrayLike, v: ArrayLike) -> Quat:
+    """Alias of `shortest_arc` (errors name `from_two_vectors`): the rotation taking `u` onto `v`.
+
+    Examples:
+        >>> import jaxquat as jq
+        >>> print(jq.from_two_vectors([0.0, 0.0, 3.0], [0.0, 0.0, 1.0]))
+        [1. 0. 0. 0.]
+    """
+    return _shortest_arc("from_two_vectors", u, v)
+
+
+def _shortest_arc(fn, u, v):
+    u, v = prepare(fn, u=(u, 3), v=(v, 3))
     *cu, _ = rescale(*C.unstack(u))
     *cv, _ = rescale(*C.unstack(v))
     k = jnp.sqrt(C.sumsq(*cu) * C.sumsq(*cv))
@@ -52,5 +67,3 @@ def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
     q = jnp.where((k > 0)[..., None], q, jnp.nan)
     return q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
 
-
-from_two_vectors = shortest_arc
