@@ -295,8 +295,15 @@ def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
 
 
 def _relative(a, b):
-    """`(w, vec)` of `b a*` for `a`, `b` each rescaled: exact zeros at `b = ±a·2^k`."""
-    return C.relative_vector(rescale(*C.unstack(a))[:4], rescale(*C.unstack(b))[:4])
+    """`(w, vec)` of `b a*` for `a`, `b` each rescaled: exact zeros at `b = ±a·2^k`.
+
+    `w` is NaN if `a` or `b` is zero (their rescale factor is 0): `vec((0 − a) a*)` is only
+    rounding, which the angle would read as θ = π.
+    """
+    *ca, ua = rescale(*C.unstack(a))
+    *cb, ub = rescale(*C.unstack(b))
+    w, v = C.relative_vector(ca, cb)
+    return jnp.where((ua > 0) & (ub > 0), w, jnp.nan), v
 
 
 def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:

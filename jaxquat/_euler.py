@@ -108,5 +108,5 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     out = (first, second, third) if extrinsic else (third, second, first)
     # a² + b² + c² + d² is ‖q‖² (or 2‖q‖²): False for the zero quaternion and for NaN, which the
     # atan2s and the lock tests above would otherwise turn into finite angles
-    valid = cd + ab > 0
+    valid = (cd + ab > 0) & (cd + ab < jnp.inf)  # inf components: NaN, not a finite wrong angle
     return C.stack(*(jnp.where(valid, (x + jnp.pi) % (2 * jnp.pi) - jnp.pi, jnp.nan) for x in out))

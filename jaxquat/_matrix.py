@@ -73,10 +73,18 @@ def nearest_quaternion(m):
     `jaxquat._representations`). `m` is rescaled by a power of two first (the answer does not
     depend on a positive scale; the eigen-solver squares entries).
     """
-    scale, _ = power_of_two_scale(jnp.max(jnp.abs(m), axis=(-2, -1)))
-    m = m * scale[..., None, None]
+    m, unscale = _rescaled(m)
     _, q, _ = top_eigh(horn_matrix(jnp.swapaxes(m, -1, -2)))
-    return jnp.where(q[..., :1] < 0, -q, q)
+    # NaN or inf entries (the eigen-solver need not propagate them) and the zero matrix (every
+    # rotation is equally near): NaN, not an arbitrary eigenvector
+    defined = jnp.all(jnp.isfinite(m), axis=(-2, -1)) & (unscale > 0)
+    return jnp.where(defined[..., None], jnp.where(q[..., :1] < 0, -q, q), jnp.nan)
+
+
+def _rescaled(m):
+    """`(m 2^-k, 2^k)` with `2^-k` bringing the largest |entry| to [1, 2) (exact)."""
+    scale, unscale = power_of_two_scale(jnp.max(jnp.abs(m), axis=(-2, -1)))
+    return m * scale[..., None, None], unscale
 
 
 def _newton_schulz(x):
@@ -166,6 +174,6 @@ def _from_matrix(m):
 
     def general(m):
         q = jnp.where(ok[..., None], _from_rotation(m), nearest_quaternion(m))
-        return jnp.where((_det(m) > 0)[..., None], q, jnp.nan)
+        return jnp.where((_det(_rescaled(m)[0]) > 0)[..., None], q, jnp.nan)  # det(1e-30 R) underflows
 
     return lax.cond(jnp.all(ok), _from_rotation, general, m)

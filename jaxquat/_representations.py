@@ -36,6 +36,11 @@ Vec6 = Float[Array, "*batch 6"]
 Vec9 = Float[Array, "*batch 9"]
 
 
+def _rescaled(v):
+    *c, _ = rescale(*C.unstack(v))
+    return C.stack(*c)
+
+
 def _unit(v):
     """`v / ‖v‖` at any magnitude (rescaled by a power of two before squaring)."""
     *c, _ = rescale(*C.unstack(v))
@@ -59,8 +64,8 @@ def matrix_from_6d(x: ArrayLike) -> Matrix:
          [0. 0. 1.]]
     """
     x = prepare("matrix_from_6d", x=(x, 6))
-    a1, a2 = x[..., :3], x[..., 3:]
-    b1 = _unit(a1)
+    a1, a2 = x[..., :3], _rescaled(x[..., 3:])  # a2 at unit scale: its residual after the
+    b1 = _unit(a1)  # projection onto b1 must not fall below the smallest normal number
     b2 = _unit(a2 - jnp.sum(b1 * a2, axis=-1, keepdims=True) * b1)
     b3 = jnp.cross(b1, b2)
     return jnp.stack([b1, b2, b3], axis=-1)

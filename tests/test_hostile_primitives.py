@@ -106,8 +106,8 @@ def test_extreme_magnitudes_homogeneous_functions(dtype):
     # inverse and difference: where the answer itself is a normal number
     mid = s[(s >= 1e-30) & (s <= 1e30)][:, None]
     qm = jnp.asarray(mid[..., None] * Q, dtype)
-    assert_close(jq.inverse(qm) * jnp.asarray(mid, dtype)[..., None], jq.conjugate(jnp.asarray(Q, dtype)) * np.ones((len(mid), 1, 1)),
-                 8 * _eps(dtype))
+    assert_close(jq.inverse(qm) * jnp.asarray(mid, dtype)[..., None],
+                 np.broadcast_to(jq.conjugate(jnp.asarray(Q, dtype)), qm.shape), 8 * _eps(dtype))
     pm = jnp.asarray(mid[..., None] * P, dtype)
     assert_quat_close(jq.difference(qm, pm), np.broadcast_to(jq.difference(jnp.asarray(Q, dtype), jnp.asarray(P, dtype)), qm.shape),
                       16 * _eps(dtype))
@@ -127,7 +127,7 @@ def test_extreme_magnitudes_matrices(dtype):
 def _all_outputs(q, p, t, v):
     """Every function of the primitives, on quaternions q, p (and t, v): tuple of outputs."""
     a3, b3 = q[..., 1:], p[..., 1:]
-    m = jq.to_matrix(jnp.asarray(P[0], q.dtype)) + 0 * q[..., :1, None]  # a valid matrix per row...
+    m = jnp.broadcast_to(jq.to_matrix(jnp.asarray(P[0], q.dtype)), q.shape[:-1] + (3, 3))  # a rotation per row...
     m = m.at[..., 0, 0].add(q[..., 0] - jnp.nan_to_num(q[..., 0]))  # ... carrying q's NaN into one entry
     return {
         "norm": jq.norm(q), "normalize": jq.normalize(q), "inverse": jq.inverse(q), "rotate": jq.rotate(q, v),
@@ -201,7 +201,8 @@ def test_inf_gives_nan_or_the_limit_never_a_wrong_finite_answer(dtype):
     q, p, t, v = _rows(dtype, np.inf)
     out, limit = _everything(q, p, t, v), _everything(jnp.eye(4, dtype=dtype), p, t, v)
     assert np.all(np.isinf(np.asarray(out["norm"])))
-    for name in _ZERO_NAN:
+    assert np.all(np.asarray(out["log"])[:, 0] == np.inf)  # ln‖q‖ = inf is the right answer
+    for name in set(_ZERO_NAN) - {"log"}:
         x, lim = np.asarray(out[name], np.float64).reshape(4, -1), np.asarray(limit[name], np.float64).reshape(4, -1)
         assert np.all(np.isnan(x).any(axis=-1) | np.isclose(x, lim, atol=1e-5).all(axis=-1)), name
 
@@ -214,8 +215,15 @@ _CONES = {"angle_between": jq.angle_between, "angle_between_squared": jq.angle_b
 
 
 def _grads(f):
+    """Gradient functions by evaluation mode; "eager" and "jit" take one pair, the others a batch."""
     g = jax.grad(f, argnums=(0, 1))
     return {"eager": g, "jit": jax.jit(g), "vmap": jax.vmap(g), "jit vmap": jax.jit(jax.vmap(g))}
+
+
+def _apply(mode, g, a, b):
+    if mode in ("eager", "jit"):
+        return tuple(zip(*(g(x, y) for x, y in zip(a[:2], b[:2]))))
+    return g(a, b)
 
 
 @pytest.mark.parametrize("name", list(_CONES))
@@ -224,10 +232,7 @@ def test_gradient_is_exactly_zero_at_a_match_in_every_mode(dtype, name):
     q = jnp.asarray(random_quats(rng, 64), dtype)
     for partner in (q, -q, 2 * q, 0.25 * q, -8 * q):
         for mode, g in _grads(_CONES[name]).items():
-            if mode == "eager":
-                ga, gb = zip(*(g(a, b) for a, b in zip(q[:2], partner[:2])))
-            else:
-                ga, gb = g(q, partner)
+            ga, gb = _apply(mode, g, q, partner)
             assert np.all(np.asarray(ga) == 0) and np.all(np.asarray(gb) == 0), (mode, name)
 
 
@@ -239,7 +244,7 @@ def test_subgradient_at_exactly_pi_is_zero(dtype, name):
     f = _CONES[name]
     assert_close(f(a, b), np.full(3, np.pi if "squared" not in name else np.pi**2), 8 * _eps(dtype) * 10)
     for mode, g in _grads(f).items():
-        ga, gb = zip(*(g(x, y) for x, y in zip(a, b))) if mode == "eager" else g(a, b)
+        ga, gb = _apply(mode, g, a, b)
         assert np.all(np.asarray(ga) == 0) and np.all(np.asarray(gb) == 0), mode
 
 
