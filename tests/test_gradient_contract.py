@@ -125,7 +125,9 @@ def test_angle_between_gradient_finite_at_and_near_a_equal_b(dtype, theta):
     norm = np.linalg.norm(np.asarray(g[1], np.float64))
     # the angle is a cone (slope 2) at a == b: every gradient is a subgradient of norm <= 2
     assert norm <= 2.0 + 1e-3
-    if theta >= 1e-8:
+    if np.array_equal(np.asarray(a), np.asarray(b)):  # float32 rounds the 1e-8 rotation away: a match
+        assert norm == 0  # issue #10: exactly 0 at a bit-identical pair (was the norm-2 slope of rounding)
+    elif theta >= 1e-8:
         np.testing.assert_allclose(norm, 2.0, rtol=1e-3)
     # the square is smooth: its gradient 2 θ ∇θ vanishes at a perfect match
     assert np.linalg.norm(np.asarray(g2[1], np.float64)) <= 4.0 * theta * 1.001 + 1e-6

@@ -257,7 +257,7 @@ def test_angle_gradient_at_identity_and_pi_is_zero(dtype):
 def test_cone_gradients_still_match_finite_differences_near_the_special_points(x64):
     # the difference formulation is the same polynomial as the Hamilton product: smooth elsewhere
     a = jnp.asarray(random_quats(rng, 1)[0])
-    for theta in (1e-3, 0.5, np.pi - 1e-3):
+    for theta in (0.05, 0.5, np.pi - 0.05):  # (the cone's curvature 1/θ spoils finite differences nearer)
         for sign in (1.0, -1.0):
             d = jq.from_axis_angle(jnp.asarray([0.3, -0.2, 0.9]), theta)
             b = sign * jq.multiply(d, a)
@@ -417,6 +417,8 @@ def test_property_hostile_inputs(dtype, data):
         # scale invariance: the same answer as for the unit quaternion (θ = π: ±rotvec, ±axis are one rotation)
         near_pi = np.abs(u[:, 0]) < 1e-4
         cmp = ok & ~(near_pi & (name in ("to_rotvec", "to_axis_angle", "log vector")))
+        if name == "log vector":  # log's branch cut, the negative real axis: flushed tiny v lands on it
+            cmp &= ~((u[:, 0] < 0) & (np.linalg.norm(u[:, 1:], axis=-1) < 1e-3))
         np.testing.assert_allclose(o[cmp], r[cmp], atol=1e3 * eps, err_msg=name)
         nan_or_zero = (kind == "nan") | (kind == "zero")
         assert np.isnan(o[nan_or_zero]).all(), name  # NaN and zero: NaN, never a finite answer
