@@ -11,7 +11,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
-from ._safe import abs0, atan2_nonneg, atan_ratio_series, rescale, series_threshold, sqrt0
+from ._safe import abs0, atan2_nonneg, atan_ratio_series, inverse_norm, rescale, series_threshold, sqrt0
 from ._shapes import as_floats, float_dtype, prepare, quats
 
 Quat = Float[Array, "*batch 4"]
@@ -70,9 +70,9 @@ def normalize(q: ArrayLike) -> Quat:
         [0. 0. 0. 1.]
     """
     q = quats("normalize", q=q)
-    *c, _ = rescale(*C.unstack(q))
-    n = jnp.sqrt(C.sumsq(*c))
-    return C.stack(*(ci / n for ci in c))
+    c = C.unstack(q)
+    r = inverse_norm(*c)
+    return C.stack(*(r * ci for ci in c))
 
 
 def conjugate(q: ArrayLike) -> Quat:

@@ -174,18 +174,40 @@ def rescale(*components):
     Returns:
         The scaled components, then `unscale = 2^k` (multiply a homogeneous result by it).
     """
-    big = functools.reduce(jnp.maximum, (jnp.abs(c) for c in components))
-    scale, unscale = power_of_two_scale(big)
+    info = jnp.finfo(components[0].dtype)
+    itype = _INT[info.bits]
+    # max |c| on the bit patterns (sign bit cleared): integer max is one instruction, where a float
+    # maximum with NaN semantics is a compare-and-select chain (measured 4x slower in rotate)
+    bits = (lax.bitcast_convert_type(lax.stop_gradient(c), itype) & ((1 << (info.bits - 1)) - 1) for c in components)
+    scale, unscale = _scale_from_bits(functools.reduce(jnp.maximum, bits), info)
     return (*(c * scale for c in components), unscale)
+
+
+def inverse_norm(*components):
+    """`1 / ‖c‖` at any magnitude: `2^-k / ‖c 2^-k‖` (with `rescale`'s `2^-k`).
+
+    The cheap form of the rescale for kernels that only need the unit vector `c / ‖c‖`: the
+    scaled components feed one sum of squares, so XLA:CPU computes this in one fusion ending in
+    the divide and the kernel multiplies the raw components by it; handing the scaled components
+    themselves to several consumers made XLA materialise each of them (rotate ran 3-4x slower).
+    `2c` gives exactly half of `c`'s value, so `c · inverse_norm(c)` is bit-identical for both.
+    """
+    info = jnp.finfo(components[0].dtype)
+    bits = (lax.bitcast_convert_type(lax.stop_gradient(c), _INT[info.bits]) & ((1 << (info.bits - 1)) - 1) for c in components)
+    scale, _ = _scale_from_bits(functools.reduce(jnp.maximum, bits), info)
+    return scale / jnp.sqrt(functools.reduce(jnp.add, ((c * scale) ** 2 for c in components)))
 
 
 def power_of_two_scale(big):
     """`(2^-k, 2^k)` bringing `big ≥ 0` to [1, 2) (see `rescale`); constants for autodiff."""
-    dtype = big.dtype
-    info = jnp.finfo(dtype)
-    itype, nmant = _INT[info.bits], info.nmant
+    info = jnp.finfo(big.dtype)
+    return _scale_from_bits(lax.bitcast_convert_type(lax.stop_gradient(big), _INT[info.bits]), info)
+
+
+def _scale_from_bits(bits, info):
+    """The scale pair from the bit pattern of a non-negative float (see `rescale`)."""
+    itype, nmant, dtype = bits.dtype, info.nmant, info.dtype
     bias = (1 << (info.bits - nmant - 2)) - 1  # 127 for float32, 1023 for float64
-    bits = lax.bitcast_convert_type(lax.stop_gradient(big), itype)
     e = jnp.minimum(bits & ((2 * bias + 1) << nmant), (2 * bias - 1) << nmant)  # exponent field
     scale = lax.bitcast_convert_type(jnp.asarray(2 * bias << nmant, itype) - e, dtype)
     return scale, lax.bitcast_convert_type(e, dtype)
