@@ -298,12 +298,13 @@ def _relative(a, b):
     """`(w, vec)` of `b a*` for `a`, `b` each rescaled: exact zeros at `b = ±a·2^k`.
 
     `w` is NaN if `a` or `b` is zero (their rescale factor is 0): `vec((0 − a) a*)` is only
-    rounding, which the angle would read as θ = π.
+    rounding, which the angle would read as θ = π; and if `⟨a, b⟩` is infinite.
     """
     *ca, ua = rescale(*C.unstack(a))
     *cb, ub = rescale(*C.unstack(b))
     w, v = C.relative_vector(ca, cb)
-    return jnp.where((ua > 0) & (ub > 0), w, jnp.nan), v
+    # infinite `⟨a, b⟩`: NaN (atan2(inf, inf) would read as a finite angle)
+    return jnp.where((ua > 0) & (ub > 0) & (jnp.abs(w) < jnp.inf), w, jnp.nan), v
 
 
 def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
@@ -363,7 +364,7 @@ def to_axis_angle(q: ArrayLike) -> tuple[Vec3, Scalar]:
     q = quats("to_axis_angle", q=q)
     w, x, y, z, _ = rescale(*C.unstack(q))
     n2 = C.sumsq(x, y, z)
-    sign = jnp.where(w < 0, -1.0, 1.0).astype(q.dtype)
+    sign = jnp.where(w < 0, -1.0, 1.0).astype(q.dtype) + 0.0 * w  # a NaN w leaves the sign unknown: NaN
     has_axis = n2 != 0  # not `n2 > 0`: NaN must reach the axis
     inv_n = 1.0 / jnp.sqrt(jnp.where(has_axis, n2, jnp.ones_like(n2)))
     default = jnp.where(jnp.abs(w) > 0, 1.0, jnp.nan).astype(q.dtype)  # identity: x; zero, NaN: NaN

@@ -63,6 +63,7 @@ def log(q: ArrayLike) -> Quat:
     on_negative_axis = (n2 == 0) & (w < 0)
     k = jnp.where(on_negative_axis, 0.0, k)
     pi_x = jnp.where(on_negative_axis, jnp.pi, 0.0).astype(q.dtype)
+    k = jnp.where(r2 < jnp.inf, k, jnp.nan)  # inf components: ln‖q‖ = inf, the angular part NaN
     out = C.stack(0.5 * jnp.log(r2) + jnp.log(unscale), k * v[0] + pi_x, k * v[1], k * v[2])
     return jnp.where((r2 > 0)[..., None], out, jnp.nan)
 

@@ -409,16 +409,21 @@ def test_property_hostile_inputs(dtype, data):
     for i, row in enumerate(q):
         if kind[i] == "inf":
             lim[i] = np.where(np.isinf(row), -1.0, 0.0)
-    out, ref, ref_lim = _on_rows(jnp.asarray(qd)), _on_rows(jnp.asarray(u, dtype)), _on_rows(jnp.asarray(lim, dtype))
+    # the oracle: the same call on the normalised input actually passed (the cast may underflow parts)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        q64 = qd.astype(np.float64)
+        unit = q64 / np.linalg.norm(q64 / np.max(np.abs(q64), -1, keepdims=True), axis=-1, keepdims=True) / np.max(np.abs(q64), -1, keepdims=True)
+    unit = np.where(np.isfinite(unit), unit, u)
+    out, ref, ref_lim = _on_rows(jnp.asarray(qd)), _on_rows(jnp.asarray(unit, dtype)), _on_rows(jnp.asarray(lim, dtype))
     ok = (kind == "finite") & _finite_floor(qd, dtype)
     eps = _eps(dtype)
     for name in out:
         o, r, rl = (np.asarray(x[name], np.float64).reshape(len(rows), -1) for x in (out, ref, ref_lim))
         # scale invariance: the same answer as for the unit quaternion (θ = π: ±rotvec, ±axis are one rotation)
-        near_pi = np.abs(u[:, 0]) < 1e-4
+        near_pi = np.abs(unit[:, 0]) < 1e-4
         cmp = ok & ~(near_pi & (name in ("to_rotvec", "to_axis_angle", "log vector")))
         if name == "log vector":  # log's branch cut, the negative real axis: flushed tiny v lands on it
-            cmp &= ~((u[:, 0] < 0) & (np.linalg.norm(u[:, 1:], axis=-1) < 1e-3))
+            cmp &= ~((unit[:, 0] < 0) & (np.linalg.norm(unit[:, 1:], axis=-1) < 1e-3))
         np.testing.assert_allclose(o[cmp], r[cmp], atol=1e3 * eps, err_msg=name)
         nan_or_zero = (kind == "nan") | (kind == "zero")
         assert np.isnan(o[nan_or_zero]).all(), name  # NaN and zero: NaN, never a finite answer
