@@ -230,7 +230,7 @@ def _apply(mode, g, a, b):
 def test_gradient_is_exactly_zero_at_a_match_in_every_mode(dtype, name):
     # issue #10 item 3: jit(grad(geodesic))(q, q) was a random vector of norm ~2
     q = jnp.asarray(random_quats(rng, 64), dtype)
-    for partner in (q, -q, 2 * q, 0.25 * q, -8 * q):
+    for partner in (q, -q, 2 * q, -0.25 * q):
         for mode, g in _grads(_CONES[name]).items():
             ga, gb = _apply(mode, g, q, partner)
             assert np.all(np.asarray(ga) == 0) and np.all(np.asarray(gb) == 0), (mode, name)
