@@ -7,6 +7,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat
+from ._safe import rescale
 from ._shapes import prepare
 
 
@@ -25,7 +26,9 @@ def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
     `normalize([‖u‖‖v‖ + u·v, u × v])`: the rotation about `u × v` by the angle between them.
     Lengths are ignored. For antiparallel `u`, `v` every axis perpendicular to `u` is a
     shortest arc (of angle π); one is chosen by a fixed rule (the derivative there is
-    undefined). Zero vectors give NaN (policy). Alias: `from_two_vectors`.
+    undefined). Zero vectors give NaN (policy), as do NaN and inf components; lengths from the
+    smallest normal number to the largest finite one are exact (each vector is rescaled by a
+    power of two before squaring). Alias: `from_two_vectors`.
 
     Args:
         u: `(..., 3)` from-directions.
@@ -37,8 +40,24 @@ def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
         >>> print(jq.rotate(q, [1.0, 0.0, 0.0]))
         [0. 1. 0.]
     """
-    u, v = prepare("shortest_arc", u=(u, 3), v=(v, 3))
-    cu, cv = C.unstack(u), C.unstack(v)
+    return _shortest_arc("shortest_arc", u, v)
+
+
+def from_two_vectors(u: ArrayLike, v: ArrayLike) -> Quat:
+    """Alias of `shortest_arc` (errors name `from_two_vectors`): the rotation taking `u` onto `v`.
+
+    Examples:
+        >>> import jaxquat as jq
+        >>> print(jq.from_two_vectors([0.0, 0.0, 3.0], [0.0, 0.0, 1.0]))
+        [1. 0. 0. 0.]
+    """
+    return _shortest_arc("from_two_vectors", u, v)
+
+
+def _shortest_arc(fn, u, v):
+    u, v = prepare(fn, u=(u, 3), v=(v, 3))
+    *cu, _ = rescale(*C.unstack(u))
+    *cv, _ = rescale(*C.unstack(v))
     k = jnp.sqrt(C.sumsq(*cu) * C.sumsq(*cv))
     w = k + sum(a * b for a, b in zip(cu, cv))
     axis = C.cross(cu, cv)
@@ -48,5 +67,3 @@ def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
     q = jnp.where((k > 0)[..., None], q, jnp.nan)
     return q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
 
-
-from_two_vectors = shortest_arc
