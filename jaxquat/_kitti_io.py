@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._trajectory_io import TrajectoryFileError
+from ._trajectory_io import TrajectoryFileError, _check_text, _read_bytes
 
 # KITTI's ground truth prints 7 significant digits, so its rotation blocks are orthonormal to
 # ~1e-6; anything much further off is not a rotation (a transposed file, a scaled estimate).
@@ -23,7 +23,7 @@ def read_kitti(path):
 
     Raises:
         TrajectoryFileError: (a `ValueError`) naming the file, the line and the reason: not 12
-            numbers, a non-finite value, a block that is not a rotation, or fewer than 3 poses.
+            numbers, a non-finite value, not a regular file, not UTF-8 text (NUL bytes, UTF-16), a block that is not a rotation, or fewer than 3 poses.
 
     Examples:
         >>> import tempfile, pathlib, jaxquat as jq
@@ -36,10 +36,13 @@ def read_kitti(path):
         [0. 1. 2.] [2. 0. 0.] [0.7071 0.     0.     0.7071]
     """
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as e:
-        raise TrajectoryFileError(f"{path}: cannot read: {e.strerror}") from None
+    # the TUM reader's checks: regular files only (a FIFO or /dev/zero would block or fill memory),
+    # a size bound, NUL bytes / UTF-16 / invalid UTF-8 reported by line and never echoed
+    data = _read_bytes(path)
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    _check_text(path, data)
+    lines = data.decode("utf-8").splitlines()
     rows = []
     for number, line in enumerate(lines, start=1):
         text = line.split("#", 1)[0].strip()

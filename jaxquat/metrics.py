@@ -49,8 +49,9 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import fit as _fit
 from . import pose as _pose
-from ._algebra import conjugate, multiply, rotate
-from ._safe import atan2_nonneg
+from . import _components as C
+from ._algebra import conjugate, multiply, normalize, rotate
+from ._safe import atan2_nonneg, rescale, sqrt0
 from ._shapes import as_floats, batch_shape
 
 Poses = Float[Array, "*batch n 7"]
@@ -87,16 +88,14 @@ def _trajectories(fn, est, ref, min_poses):
         )
     batch = batch_shape(f"metrics.{fn}", est=est.shape[:-2], ref=ref.shape[:-2])
     shape = batch + est.shape[-2:]
-    return jnp.broadcast_to(est, shape), jnp.broadcast_to(ref, shape)
+    work = _work_dtype(est.dtype)
+    return jnp.broadcast_to(est, shape).astype(work), jnp.broadcast_to(ref, shape).astype(work)
 
 
-def _sqrt0(s):
-    """`sqrt(s)`, derivative 0 at `s = 0` (the cone's minimal-norm subgradient), NaN kept NaN.
-
-    (`jaxquat._safe.sqrt0` maps NaN to 0, which would score a NaN estimate as perfect.)
-    """
-    positive = s > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, s, jnp.ones_like(s))), s * 0.0)
+def _work_dtype(dtype):
+    """float16/bfloat16 are computed in float32 (as `jaxquat.fit`) and the errors rounded back:
+    their 3 significant digits cannot hold the differences and squares of poses."""
+    return jnp.float32 if jnp.finfo(dtype).bits < 32 else dtype
 
 
 # --- exact differences ------------------------------------------------------------------------
@@ -111,10 +110,17 @@ def _unit_and_difference(a, b):
     every term carries the factor `a − b`. (Differencing `â` and `b̂` directly leaves rounding
     wherever the two normalisations compile differently.)
     """
+    a, b = _rescaled(a), _rescaled(b)  # exact powers of two: `a` and `2a` become bit-identical
     na, nb = jnp.sqrt(_sumsq(a)), jnp.sqrt(_sumsq(b))
     diff = a - b
     dnorm = -jnp.sum(diff * (a + b), axis=-1, keepdims=True) / (na + nb)
     return a / na, b / nb, diff / na + b * (dnorm / (na * nb))
+
+
+def _rescaled(q):
+    """`q · 2^-k` with its largest component in [1, 2) (`_safe.rescale`): squares cannot overflow."""
+    *c, _ = rescale(*C.unstack(q))
+    return C.stack(*c)
 
 
 def _vec(v):
@@ -141,13 +147,13 @@ def _relation(relation, d, s, u):
     vector (its norm is the translation error).
     """
     if relation == "translation":
-        return _sqrt0(_sumsq(u)[..., 0])
+        return sqrt0(_sumsq(u)[..., 0])
     d2, s2 = _sumsq(d)[..., 0], _sumsq(s)[..., 0]
     if relation == "rotation_angle":
         # ‖d‖ < ‖s‖ ⇔ ⟨a, b⟩ > 0: the shorter of the two arcs is the one of the double cover.
         near, far = jnp.minimum(d2, s2), jnp.maximum(d2, s2)
-        return 4.0 * atan2_nonneg(_sqrt0(near), jnp.sqrt(far))
-    return _sqrt0(2.0 * d2 * s2 + _sumsq(u)[..., 0])  # "full": ‖R_E − I‖² + ‖t_E‖²
+        return 4.0 * atan2_nonneg(sqrt0(near), jnp.sqrt(far))
+    return sqrt0(2.0 * d2 * s2 + _sumsq(u)[..., 0])  # "full": ‖R_E − I‖² + ‖t_E‖²
 
 
 @functools.partial(jax.jit, static_argnames=("relation",))
@@ -209,14 +215,16 @@ def align_trajectory(est: ArrayLike, ref: ArrayLike, *, scale: bool = False):
         >>> print(jnp.abs(aligned[:, 4:] - ref[:, 4:]).max() < 1e-5)
         True
     """
+    dtype = as_floats(est, ref)[0].dtype
     est, ref = _trajectories("align_trajectory", est, ref, 3)
-    return _align(est, ref, bool(scale))
+    aligned, result = _align(est, ref, bool(scale))
+    return aligned.astype(dtype), result
 
 
 @functools.partial(jax.jit, static_argnames=("scale",))
 def _align(est, ref, scale):
     result = _fit.pose(est[..., 4:], ref[..., 4:], scale=scale)
-    q, t = est[..., :4] / jnp.sqrt(_sumsq(est[..., :4])), est[..., 4:]
+    q, t = normalize(est[..., :4]), est[..., 4:]
     scaled = _pose.from_parts(q, result.scale[..., None, None] * t)
     aligned = _pose.compose(result.pose[..., None, :], scaled)
     return jnp.where(result.degenerate[..., None, None], jnp.nan, aligned), result
@@ -259,10 +267,11 @@ def ape(
     """
     _check_choice("ape", "align", align, ALIGNMENTS)
     _check_choice("ape", "relation", relation, RELATIONS)
+    dtype = as_floats(est, ref)[0].dtype
     est, ref = _trajectories("ape", est, ref, 1 if align is None else 3)
     if align is not None:
         est, _ = _align(est, ref, align == "sim3")
-    return _ape_errors(est, ref, relation)
+    return _ape_errors(est, ref, relation).astype(dtype)
 
 
 def rpe(est: ArrayLike, ref: ArrayLike, *, delta: int = 1, relation: str = "translation") -> Errors:
@@ -304,13 +313,14 @@ def rpe(est: ArrayLike, ref: ArrayLike, *, delta: int = 1, relation: str = "tran
         delta = delta_int
     if delta < 1:
         raise ValueError(f"jaxquat.metrics.rpe: `delta` must be ≥ 1, got {delta}.")
+    dtype = as_floats(est, ref)[0].dtype
     est, ref = _trajectories("rpe", est, ref, 2)
     if delta >= est.shape[-2]:
         raise ValueError(
             f"jaxquat.metrics.rpe: `delta` = {delta} must be less than the number of poses "
             f"N = {est.shape[-2]} (no pair is {delta} frames apart)."
         )
-    return _rpe_errors(est, ref, delta, relation)
+    return _rpe_errors(est, ref, delta, relation).astype(dtype)
 
 
 def stats(errors: ArrayLike) -> dict[str, Float[Array, "*batch"]]:
@@ -342,8 +352,8 @@ def stats(errors: ArrayLike) -> dict[str, Float[Array, "*batch"]]:
             "jaxquat.metrics.stats: `errors` must have shape (..., M) with M ≥ 1, "
             f"got shape {tuple(e.shape)}."
         )
-    out = _stats(e)  # a jitted dict comes back with sorted keys: restore evo's order
-    return {k: out[k] for k in STATISTICS}
+    out = _stats(e.astype(_work_dtype(e.dtype)))  # a jitted dict comes back with sorted keys
+    return {k: out[k].astype(e.dtype) for k in STATISTICS}  # evo's order
 
 
 @jax.jit
@@ -352,10 +362,10 @@ def _stats(e):
     mean = jnp.mean(e, axis=-1)
     centred = e - mean[..., None]
     return {
-        "rmse": _sqrt0(jnp.mean(sq, axis=-1)),
+        "rmse": sqrt0(jnp.mean(sq, axis=-1)),
         "mean": mean,
         "median": jnp.median(e, axis=-1),
-        "std": _sqrt0(jnp.mean(centred * centred, axis=-1)),
+        "std": sqrt0(jnp.mean(centred * centred, axis=-1)),
         "min": jnp.min(e, axis=-1),
         "max": jnp.max(e, axis=-1),
         "sse": jnp.sum(sq, axis=-1),

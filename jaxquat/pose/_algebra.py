@@ -21,6 +21,7 @@ from jaxtyping import Array, ArrayLike, Float
 from .. import _components as C
 from .._matrix import from_matrix as _quat_from_matrix, to_matrix as _quat_to_matrix
 from .._random import random as _random_quat
+from .._safe import rescale
 from .._shapes import as_floats, float_dtype, prepare
 
 Pose = Float[Array, "*batch 7"]
@@ -49,8 +50,10 @@ def rotation_offset(q, p):
     """`rotate(q, p) − p` on components: `w s + u × s`, `s = 2 (u × p)/‖q‖²` (scale-invariant).
 
     Exactly zero when the vector part `u` of `q` is exactly zero, whatever the compiler fuses.
+    `q` is rescaled by a power of two first (`_safe.rescale`): `‖q‖²` overflows float32 above
+    1.8e19, which left points unrotated.
     """
-    w, *u = q
+    w, *u, _ = rescale(*q)
     k = 2.0 / C.sumsq(w, *u)
     s = tuple(k * c for c in C.cross(u, p))
     us = C.cross(u, s)
@@ -69,17 +72,21 @@ def compose_c(b, a):
 
 
 def difference_c(a, b):
-    """`b a⁻¹` on component pairs, computed from the differences `qb − qa` and `tb − ta`.
+    """`b a⁻¹` on component pairs, computed from the differences `qb ∓ qa` and `tb − ta`.
 
-    `qb qa* = (qb − qa) qa* + [‖qa‖², 0]` and `tb − R_d ta = (tb − ta) − (R_d ta − ta)`: for
-    identical inputs every term is a product with an exact zero, so the result is exactly the
-    identity even under `jit` (XLA's FMA contraction defeats grouping tricks such as
-    `_components.relative`; FINDINGS.md). That makes losses of `difference` safe at a perfect match.
+    `vec(qb qa*)` comes from `_components.relative_vector` on the rescaled quaternions (exactly 0
+    at `qb = ±qa · 2^k`, whatever XLA fuses under `jit`) and `tb − R_d ta = (tb − ta) − (R_d ta −
+    ta)`: for a perfect match every term is a product with an exact zero, so the rotation part of
+    the result is exactly ±the identity even under `jit`. That makes losses of `difference`
+    safe at a perfect match. Rescaling (`_safe.rescale`) keeps `‖qa‖²` finite at any magnitude;
+    the result is `(cb ca*)/‖ca‖² · 2^(kb − ka)` with `q = c · 2^k`. A zero `qa` or `qb` gives NaN.
     """
     (qa, ta), (qb, tb) = a, b
-    n2 = C.sumsq(*qa)
-    rel = C.hamilton(tuple(y - x for x, y in zip(qa, qb)), conj(qa))
-    q = ((rel[0] + n2) / n2, rel[1] / n2, rel[2] / n2, rel[3] / n2)
+    *ca, ua = rescale(*qa)
+    *cb, ub = rescale(*qb)
+    dot, vec = C.relative_vector(ca, cb)
+    k = jnp.where((ua > 0) & (ub > 0), ub / ua, jnp.nan) / C.sumsq(*ca)  # zero q: NaN, not rounding
+    q = (k * dot, *(k * v for v in vec))
     off = rotation_offset(q, ta)
     return q, tuple((y - x) - o for x, y, o in zip(ta, tb, off))
 
@@ -193,9 +200,10 @@ def inverse(T: ArrayLike) -> Pose:
     """
     T = prepare("pose.inverse", T=(T, 7))
     q, t = split(T)
-    n2 = C.sumsq(*q)
+    w, x, y, z, unscale = rescale(*q)
+    den = C.sumsq(w, x, y, z) * unscale  # q = unscale · c: q*/‖q‖² = c*/(unscale ‖c‖²), any magnitude
     qc = conj(q)
-    return pack(tuple(c / n2 for c in qc), tuple(-c for c in rotate(qc, t)))
+    return pack(tuple(c / den for c in (w, -x, -y, -z)), tuple(-c for c in rotate(qc, t)))
 
 
 def difference(a: ArrayLike, b: ArrayLike) -> Pose:

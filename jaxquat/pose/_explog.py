@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
-from .._safe import _horner, atan_ratio, sinc_cos_sq
+from .._safe import _horner, atan_ratio, rescale, sinc_cos_sq
 from .._shapes import prepare
 from ._algebra import Pose, pack, split
 
@@ -96,7 +96,8 @@ def log(T: ArrayLike) -> Twist:
         [0.  0.  1.  0.5 0.  0. ]
     """
     T = prepare("pose.log", T=(T, 7))
-    (w, *u), t = split(T)
+    q, t = split(T)
+    w, *u, _ = rescale(*q)  # the rotation is scale-invariant; squares of 1e20 overflow float32
     x, y, z = u
     lead = jnp.where(w != 0, w, jnp.where(x != 0, x, jnp.where(y != 0, y, z)))
     sign = jnp.where(lead < 0, -1.0, 1.0).astype(T.dtype)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
+from .._checks import check_increasing, increasing
 from .._interpolate import _segments
 from .._shapes import as_floats, check_last, prepare
 from .._slerp import slerp
@@ -83,7 +84,8 @@ def resample(
     `jaxquat.interpolate`: within segment i, `u = (query − tᵢ)/(tᵢ₊₁ − tᵢ)`.
 
     Args:
-        times: `(K,)` strictly increasing key times, K ≥ 2.
+        times: `(K,)` strictly increasing key times, K ≥ 2 (unsorted, repeated or NaN times:
+            `ValueError` when concrete, NaN poses when traced).
         poses: `(..., K, 7)` keyframes; leading axes are independent trajectories.
         query: query times, any shape `Q`.
         method: `"decoupled"` (default: slerp + linear translation, as most trajectory tools
@@ -112,7 +114,9 @@ def resample(
             "jaxquat.pose.resample: need `times` (K,) with K >= 2 and `poses` (..., K, 7); "
             f"got times {tuple(times.shape)} and poses {tuple(poses.shape)}."
         )
+    check_increasing("pose.resample", "times", times)  # concrete times; traced ones give NaN below
     i, u, _ = _segments(times, query, outside)
     a, b = jnp.take(poses, i, axis=-2), jnp.take(poses, i + 1, axis=-2)
     u = jnp.broadcast_to(u, a.shape[:-1])
-    return _interpolate(a, b, u, method)
+    # unsorted (or NaN) key times have no meaning: NaN, never a finite wrong pose (as jq.interpolate)
+    return jnp.where(increasing(times), _interpolate(a, b, u, method), jnp.nan)
