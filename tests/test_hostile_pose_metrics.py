@@ -142,6 +142,10 @@ def test_half_precision(half):
         np.testing.assert_allclose(np.asarray(out, np.float32), ref, atol=tol * 10, rtol=tol)
     big = jnp.asarray(rng.normal(size=(K, 3)) * 300, half)  # squares of ~300 overflow float16
     E = jnp.concatenate([Th[:, :4], big], axis=-1)
+    A = jnp.concatenate([Th[:, :4], jnp.zeros((K, 3), half)], axis=-1)
+    loss = jq.losses.pose_geodesic(A, A.at[:, 4].set(256))  # ‖v‖² = 65536 overflowed float16: inf
+    assert loss.dtype == half
+    np.testing.assert_allclose(np.asarray(loss, np.float32), 256.0, rtol=tol)
     out = jq.metrics.stats(jq.metrics.ape(E, E.at[:, 4].add(8)))  # 8: exact at these magnitudes
     assert out["rmse"].dtype == half and float(out["rmse"]) == 8.0, out
 

@@ -44,13 +44,16 @@ def pose_geodesic_squared(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayL
         0.09
     """
     a, b = prepare("losses.pose_geodesic_squared", a=(a, 7), b=(b, 7))
-    return _twist_sq(a, b, rotation_weight, translation_weight)
+    return _twist_sq(a, b, rotation_weight, translation_weight).astype(a.dtype)
 
 
 def _twist_sq(a, b, rotation_weight, translation_weight):
+    # float16/bfloat16 in float32 (as `jaxquat.fit`), rounded back: ‖v‖² of a 300 m twist overflows float16
+    work = jnp.float32 if jnp.finfo(a.dtype).bits < 32 else a.dtype
+    a, b = a.astype(work), b.astype(work)
     xi = C.unstack(log(pack(*difference_c(split(a), split(b)))))
-    wr, wt = (jnp.asarray(w, a.dtype) for w in (rotation_weight, translation_weight))
-    return wr * C.sumsq(*xi[:3]) + wt * C.sumsq(*xi[3:])
+    wr, wt = (jnp.asarray(w, work) for w in (rotation_weight, translation_weight))
+    return wr * C.sumsq(*xi[:3]) + wt * C.sumsq(*xi[3:])  # in `work`: callers round back
 
 
 def pose_geodesic(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.0,
@@ -69,7 +72,7 @@ def pose_geodesic(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.
         5.0
     """
     a, b = prepare("losses.pose_geodesic", a=(a, 7), b=(b, 7))
-    return sqrt0(_twist_sq(a, b, rotation_weight, translation_weight))
+    return sqrt0(_twist_sq(a, b, rotation_weight, translation_weight)).astype(a.dtype)
 
 
 def pose_point_transfer(a: ArrayLike, b: ArrayLike, points: ArrayLike, weights: ArrayLike | None = None) -> Scalar:
