@@ -106,7 +106,10 @@ def pose_point_transfer(a: ArrayLike, b: ArrayLike, points: ArrayLike, weights: 
     batch = batch_shape(fn, poses=a.shape[:-1], points=points.shape[:-2], weights=weights.shape[:-1])
     a, b = (jnp.broadcast_to(x[..., None, :], batch + (m, 7)) for x in (a, b))
     x = C.unstack(jnp.broadcast_to(points, batch + (m, 3)))
-    (qa, ta), (qb, tb) = split(a), split(b)
+    dtype = a.dtype  # float16/bfloat16 in float32 (squared distances of 300 m overflow float16)
+    work = jnp.float32 if jnp.finfo(dtype).bits < 32 else dtype
+    (qa, ta), (qb, tb) = split(a.astype(work)), split(b.astype(work))
+    x = tuple(c.astype(work) for c in x)
     err = C.sumsq(*(ra + sa - rb - sb for ra, sa, rb, sb in zip(rotate(qa, x), ta, rotate(qb, x), tb)))
-    weights = jnp.broadcast_to(weights, batch + (m,))
-    return jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)
+    weights = jnp.broadcast_to(weights, batch + (m,)).astype(work)
+    return (jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)).astype(dtype)
