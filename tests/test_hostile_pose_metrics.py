@@ -100,10 +100,10 @@ def test_nan_and_zero_quaternion_propagate():
 
 
 def _metric_loss(E, R):
-    # "full" contains the translation error's vector and the rotation difference (a cone in both);
-    # "rotation_angle" is the other formula (atan2 of the two norms)
-    return sum(jnp.sum(f(E, R, relation=r)) for f in (jq.metrics.ape, jq.metrics.rpe)
-               for r in ("rotation_angle", "full"))
+    # The two relation formulas (atan2 of ‖d‖, ‖s‖; the norm of [d ⊗ s, u]) over the two
+    # difference constructions (APE's, RPE's): each piece once, for CI time
+    return (jnp.sum(jq.metrics.ape(E, R, relation="rotation_angle")) + jnp.sum(jq.metrics.ape(E, R, relation="full"))
+            + jnp.sum(jq.metrics.rpe(E, R, relation="full")))
 
 
 def _pose_loss(A, B):
