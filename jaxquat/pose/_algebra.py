@@ -245,8 +245,8 @@ def from_matrix(m: ArrayLike) -> Pose:
 
     The rotation block goes through `jaxquat.from_matrix` (Shepperd's method, canonical sign
     `w ≥ 0`, exact near 180°); the translation is the last column. The bottom row is not read
-    (it is assumed to be `[0, 0, 0, 1]`); a rotation block off SO(3) gives the normalised
-    Shepperd candidate, not a projection (see `jaxquat.from_matrix`).
+    (it is assumed to be `[0, 0, 0, 1]`); a rotation block off SO(3) with `det > 0` gives the
+    nearest rotation, `det ≤ 0` gives NaN (see `jaxquat.from_matrix`).
 
     Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
