@@ -44,13 +44,16 @@ def pose_geodesic_squared(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayL
         0.09
     """
     a, b = prepare("losses.pose_geodesic_squared", a=(a, 7), b=(b, 7))
-    return _twist_sq(a, b, rotation_weight, translation_weight)
+    return _twist_sq(a, b, rotation_weight, translation_weight).astype(a.dtype)
 
 
 def _twist_sq(a, b, rotation_weight, translation_weight):
+    # float16/bfloat16 in float32 (as `jaxquat.fit`), rounded back: ‖v‖² of a 300 m twist overflows float16
+    work = jnp.float32 if jnp.finfo(a.dtype).bits < 32 else a.dtype
+    a, b = a.astype(work), b.astype(work)
     xi = C.unstack(log(pack(*difference_c(split(a), split(b)))))
-    wr, wt = (jnp.asarray(w, a.dtype) for w in (rotation_weight, translation_weight))
-    return wr * C.sumsq(*xi[:3]) + wt * C.sumsq(*xi[3:])
+    wr, wt = (jnp.asarray(w, work) for w in (rotation_weight, translation_weight))
+    return wr * C.sumsq(*xi[:3]) + wt * C.sumsq(*xi[3:])  # in `work`: callers round back
 
 
 def pose_geodesic(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.0,
@@ -69,7 +72,7 @@ def pose_geodesic(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.
         5.0
     """
     a, b = prepare("losses.pose_geodesic", a=(a, 7), b=(b, 7))
-    return sqrt0(_twist_sq(a, b, rotation_weight, translation_weight))
+    return sqrt0(_twist_sq(a, b, rotation_weight, translation_weight)).astype(a.dtype)
 
 
 def pose_point_transfer(a: ArrayLike, b: ArrayLike, points: ArrayLike, weights: ArrayLike | None = None) -> Scalar:
@@ -103,7 +106,10 @@ def pose_point_transfer(a: ArrayLike, b: ArrayLike, points: ArrayLike, weights: 
     batch = batch_shape(fn, poses=a.shape[:-1], points=points.shape[:-2], weights=weights.shape[:-1])
     a, b = (jnp.broadcast_to(x[..., None, :], batch + (m, 7)) for x in (a, b))
     x = C.unstack(jnp.broadcast_to(points, batch + (m, 3)))
-    (qa, ta), (qb, tb) = split(a), split(b)
+    dtype = a.dtype  # float16/bfloat16 in float32 (squared distances of 300 m overflow float16)
+    work = jnp.float32 if jnp.finfo(dtype).bits < 32 else dtype
+    (qa, ta), (qb, tb) = split(a.astype(work)), split(b.astype(work))
+    x = tuple(c.astype(work) for c in x)
     err = C.sumsq(*(ra + sa - rb - sb for ra, sa, rb, sb in zip(rotate(qa, x), ta, rotate(qb, x), tb)))
-    weights = jnp.broadcast_to(weights, batch + (m,))
-    return jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)
+    weights = jnp.broadcast_to(weights, batch + (m,)).astype(work)
+    return (jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)).astype(dtype)
