@@ -15,10 +15,10 @@ import time
 
 import jax
 import jax.numpy as jnp
+import jaxquat_old as old
 import numpy as np
 
 import jaxquat as new
-import jaxquat_old as old
 
 
 def _data(n):

@@ -21,8 +21,9 @@ import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-import jaxquat as jq  # noqa: E402
 from _harness import fmt_ms, load_peer, machine, measure_op, print_table  # noqa: E402
+
+import jaxquat as jq  # noqa: E402
 
 OPS = ["to_matrix", "from_matrix", "to_euler", "from_euler", "interp_slerp", "interp_spline"]
 KEYS = 1000

@@ -18,9 +18,9 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import jaxquat as jq  # noqa: E402
 from _harness import fmt_ms, machine, median_seconds, print_table, time_jax  # noqa: E402
 
+import jaxquat as jq  # noqa: E402
 
 COLUMNS = ["jaxquat closed", "jaxquat LM", "SVD Kabsch (jit+vmap)", "SciPy loop", "roma"]
 

@@ -23,8 +23,9 @@ import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # float64 rows; float32 rows use float32 inputs
 
-import jaxquat as jq  # noqa: E402
 from _harness import fmt_ms, load_peer, machine, measure_op, print_table  # noqa: E402
+
+import jaxquat as jq  # noqa: E402
 
 P = jq.pose
 OPS = ["compose", "apply", "apply_one", "inverse", "exp", "log", "interpolate"]
@@ -77,7 +78,8 @@ def jaxlie_ops():
 
 def scipy_ops(xp_name):
     """SciPy's RigidTransform, eager, on NumPy arrays or (array API mode) on JAX arrays."""
-    from scipy.spatial.transform import RigidTransform as RT, Rotation as R
+    from scipy.spatial.transform import RigidTransform as RT
+    from scipy.spatial.transform import Rotation as R
 
     conv = (lambda x: np.asarray(x)) if xp_name == "numpy" else (lambda x: jnp.asarray(x))  # noqa: E731
 

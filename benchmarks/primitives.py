@@ -22,8 +22,9 @@ import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # float64 rows; float32 rows use float32 inputs
 
-import jaxquat as jq  # noqa: E402
 from _harness import copy_bandwidth, fmt_ms, load_peer, machine, measure_op, print_table  # noqa: E402
+
+import jaxquat as jq  # noqa: E402
 
 OPS = ["multiply", "rotate", "rotate_one", "slerp", "log", "exp", "grad_slerp"]
 # floats read + written per element, for the memory floor

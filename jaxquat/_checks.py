@@ -46,7 +46,8 @@ def check_positive(fn: str, name: str, x) -> None:
         return
     a = np.asarray(x)
     if not np.all(a > 0):
-        raise ValueError(f"jaxquat.{fn}: `{name}` must be > 0 (and not NaN), got {a.reshape(-1)[_first(~(a > 0))].item()!r}.")
+        bad = a.reshape(-1)[_first(~(a > 0))].item()
+        raise ValueError(f"jaxquat.{fn}: `{name}` must be > 0 (and not NaN), got {bad!r}.")
 
 
 def check_increasing(fn: str, name: str, times) -> None:

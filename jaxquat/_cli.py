@@ -81,6 +81,7 @@ def demo(print_=print, seed=0):
     print_(f"Errors: rotation {np.degrees(err):.5f}°, translation {np.linalg.norm(result.translation - t_true):.2e} m, "
            f"scale {abs(float(result.scale) - s_true):.2e}; rms residual {float(result.rms):.5f} m.")
     robust = jq.fit.pose(positions, target, scale=True, solver="levenberg-marquardt")
-    print_(f"Levenberg–Marquardt (optimistix) agrees to {float(jq.angle_between(robust.quaternion, result.quaternion)):.1e} rad,"
+    gap = float(jq.angle_between(robust.quaternion, result.quaternion))
+    print_(f"Levenberg–Marquardt (optimistix) agrees to {gap:.1e} rad,"
            f" converged: {bool(robust.converged)}.")
     return result

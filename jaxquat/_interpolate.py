@@ -10,12 +10,11 @@ from jax.lax.linalg import tridiagonal_solve
 from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, ArrayLike, Float
 
-from . import _components as C
 from ._algebra import Quat, conjugate, multiply, normalize
 from ._checks import check_increasing, increasing
 from ._explog import exp, log
-from ._sharding import batch_parallel, explicit_spec
 from ._shapes import as_floats, check_last
+from ._sharding import batch_parallel, explicit_spec
 from ._slerp import slerp
 
 METHODS = ("slerp", "squad", "spline")

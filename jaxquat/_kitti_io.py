@@ -23,7 +23,8 @@ def read_kitti(path):
 
     Raises:
         TrajectoryFileError: (a `ValueError`) naming the file, the line and the reason: not 12
-            numbers, a non-finite value, not a regular file, not UTF-8 text (NUL bytes, UTF-16), a block that is not a rotation, or fewer than 3 poses.
+            numbers, a non-finite value, not a regular file, not UTF-8 text (NUL bytes, UTF-16), a
+            block that is not a rotation, or fewer than 3 poses.
 
     Examples:
         >>> import tempfile, pathlib, jaxquat as jq

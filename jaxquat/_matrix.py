@@ -129,7 +129,9 @@ def _det(m):
 def _is_rotation(m):
     """Per matrix: orthonormal to `64 eps` (`max |MᵀM − I|`) with `det > 0`; False for NaN."""
     cols = [[m[..., i, j] for i in range(3)] for j in range(3)]
-    gram = [sum(a * b for a, b in zip(cols[i], cols[j])) - (1.0 if i == j else 0.0) for i in range(3) for j in range(i, 3)]
+    gram = [
+        sum(a * b for a, b in zip(cols[i], cols[j])) - (1.0 if i == j else 0.0) for i in range(3) for j in range(i, 3)
+    ]
     dev = jnp.max(jnp.stack([jnp.abs(g) for g in gram]), axis=0)
     return (dev <= 64 * jnp.finfo(m.dtype).eps) & (_det(m) > 0)
 

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
 from ._algebra import Quat
-from ._eig import top_eigh
 from ._checks import check_nonnegative
+from ._eig import top_eigh
 from ._shapes import as_floats, batch_shape, check_last
 
 

@@ -193,7 +193,8 @@ def inverse_norm(*components):
     `2c` gives exactly half of `c`'s value, so `c · inverse_norm(c)` is bit-identical for both.
     """
     info = jnp.finfo(components[0].dtype)
-    bits = (lax.bitcast_convert_type(lax.stop_gradient(c), _INT[info.bits]) & ((1 << (info.bits - 1)) - 1) for c in components)
+    magnitude_mask = (1 << (info.bits - 1)) - 1  # all bits but the sign
+    bits = (lax.bitcast_convert_type(lax.stop_gradient(c), _INT[info.bits]) & magnitude_mask for c in components)
     scale, _ = _scale_from_bits(functools.reduce(jnp.maximum, bits), info)
     return scale / jnp.sqrt(functools.reduce(jnp.add, ((c * scale) ** 2 for c in components)))
 

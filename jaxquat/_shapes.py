@@ -9,9 +9,9 @@ Policy (see README, "Conventions"):
 
 from __future__ import annotations
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def float_dtype(*values) -> jnp.dtype:

@@ -166,7 +166,9 @@ def point_transfer(
     m = points.shape[-2]
     points = jnp.broadcast_to(points, batch + (m, 3))
     weights = jnp.broadcast_to(weights, batch + (m,))
-    q, t, q_target, t_target = (jnp.broadcast_to(x[..., None, :], batch + (1, x.shape[-1])) for x in (q, t, q_target, t_target))
+    q, t, q_target, t_target = (
+        jnp.broadcast_to(x[..., None, :], batch + (1, x.shape[-1])) for x in (q, t, q_target, t_target)
+    )
     moved = rotate(q, points) + t
     moved_target = rotate(q_target, points) + t_target
     err = jnp.sum((moved - moved_target) ** 2, axis=-1)
@@ -174,8 +176,6 @@ def point_transfer(
 
 
 # Pose losses on `(..., 7)` poses live with the pose algebra (jaxquat/pose/_losses.py).
-from .pose._losses import (  # noqa: E402
-    pose_geodesic as pose_geodesic,
-    pose_geodesic_squared as pose_geodesic_squared,
-    pose_point_transfer as pose_point_transfer,
-)
+from .pose._losses import pose_geodesic as pose_geodesic  # noqa: E402
+from .pose._losses import pose_geodesic_squared as pose_geodesic_squared  # noqa: E402
+from .pose._losses import pose_point_transfer as pose_point_transfer  # noqa: E402

@@ -53,7 +53,8 @@ Example — a pose `{"q": (4,), "t": (3,)}` fitted with Adam:
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp

@@ -47,9 +47,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from . import _components as C
 from . import fit as _fit
 from . import pose as _pose
-from . import _components as C
 from ._algebra import conjugate, multiply, normalize, rotate
 from ._safe import atan2_nonneg, rescale, sqrt0
 from ._shapes import as_floats, batch_shape

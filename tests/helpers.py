@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import jax.numpy as jnp
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 

@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from jaxquat.__main__ import main
 from jaxquat._trajectory_io import TrajectoryFileError, associate, read_trajectory
+
 from tum import load_tum
 
 

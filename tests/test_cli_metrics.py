@@ -15,12 +15,13 @@ import numpy as np
 import pytest
 from evo.core import metrics as evo_metrics
 from evo.tools import file_interface
-from helpers import assert_close
-from trajectories import kitti_drive, perturbed, tum_reference, write_kitti, write_tum
 
 import jaxquat as jq
 from jaxquat.__main__ import main
 from jaxquat._cli_metrics import compilation_cache_dir
+
+from helpers import assert_close
+from trajectories import kitti_drive, perturbed, tum_reference, write_kitti, write_tum
 
 STATS = ("max", "mean", "median", "min", "rmse", "sse", "std")  # evo prints them sorted
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import nbformat
 
 import jaxquat as jq
+
 from notebook_runs import NOTEBOOKS, all_executed, problems
 
 ROOT = Path(__file__).resolve().parents[1]

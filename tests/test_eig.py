@@ -1,8 +1,8 @@
 """The cyclic Jacobi eigen-solver behind every top eigenpair (Horn's fit, Markley's mean, the 9D
 projection), against NumPy's LAPACK `eigh`."""
 
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from jaxquat._eig import _spd_solve, jacobi_eigh, top_eigh

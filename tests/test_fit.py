@@ -2,14 +2,16 @@
 losses, degeneracy, gradients through the fit, covariance, batching, real data."""
 
 import logging
-import numpy as np
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, from_scipy, random_quats
 from tum import load_tum
 

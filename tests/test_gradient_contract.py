@@ -14,13 +14,14 @@ Special points (θ = rotation angle, or the angle between q0 and q1 for slerp): 
 
 import functools
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from jax.test_util import check_grads
 
 import jaxquat as jq
+
 from helpers import axis_angle_np, special_angles
 
 AXIS = np.array([0.3, -0.5, 0.8])

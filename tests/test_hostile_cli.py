@@ -10,10 +10,11 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from jaxquat.__main__ import main
-from jaxquat._trajectory_io import (TrajectoryFileError, _parse_precise, associate, read_trajectory)
+from jaxquat._trajectory_io import TrajectoryFileError, _parse_precise, associate, read_trajectory
 
 GOOD = "0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n2 0 1 0 0 0 0 1\n3 0 0 1 0 0 0 1\n"
 

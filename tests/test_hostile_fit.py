@@ -3,15 +3,17 @@ test per item, and hypothesis strategies of hostile data with property oracles (
 scale equivariance, NaN ⇒ converged False). Iterative solvers are costly to compile, so each one
 is tested in two programs: one jitted batch of every hostile case, and the zero-point problem."""
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, from_scipy, random_quats
 
 ITERATIVE = ["levenberg-marquardt", "gauss-newton", "dogleg", "bfgs",

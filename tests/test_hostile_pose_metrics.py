@@ -9,13 +9,14 @@ the mathematics says so.
 
 import os
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from scipy.spatial.transform import RigidTransform, Rotation
 
 import jaxquat as jq
+
 from helpers import random_quats
 
 rng = np.random.default_rng(1010)

@@ -8,15 +8,17 @@ its `test_from_matrix_normalize` cases), and exact zeros where the mathematics s
 import ast
 import pathlib
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, from_scipy, random_quats, scipy_rotation, unit_quats
 
 rng = np.random.default_rng(10)

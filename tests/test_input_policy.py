@@ -1,11 +1,12 @@
 """Shapes, dtypes, batching and the documented policy for bad values."""
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import jaxquat as jq
+
 from helpers import random_quats
 
 rng = np.random.default_rng(3)

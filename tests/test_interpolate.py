@@ -1,13 +1,14 @@
 """interpolate: SciPy's Slerp as oracle, continuity orders, derivatives, batching, real data."""
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, axis_angle_np, np_multiply, random_quats
 from tum import load_tum
 

@@ -1,11 +1,12 @@
 """Algebraic laws as hypothesis properties, biased to θ near 0 and π and antipodal pairs."""
 
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, quat_pairs, unit_quats
 
 f64 = jnp.float64

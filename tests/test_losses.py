@@ -1,13 +1,14 @@
 """`jaxquat.losses`: values against SciPy/NumPy oracles, invariances, and the gradient contract
 at a perfect match, next to it, at 180° and for antipodal pairs."""
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from jax.test_util import check_grads
 
 import jaxquat as jq
+
 from helpers import assert_close, axis_angle_np, np_multiply, random_quats, scipy_rotation
 
 AXIS = np.array([0.3, -0.5, 0.8])

@@ -5,14 +5,15 @@ Oracles: the tangent gradient equals the derivative of the loss through the char
 retraction equals SciPy's composition; Adam on the manifold reaches the closed-form fit.
 """
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 import pytest
 from scipy.spatial.transform import Rotation
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, from_scipy, random_quats, scipy_rotation
 
 X = np.random.default_rng(0).normal(size=(20, 3))

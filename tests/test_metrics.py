@@ -14,11 +14,12 @@ import pytest
 from evo.core import metrics as evo_metrics
 from evo.core.trajectory import PosePath3D
 from evo.tools import file_interface
-from helpers import assert_close
 from jax.test_util import check_grads
-from trajectories import kitti_drive, perturbed, tum_reference, write_kitti
 
 import jaxquat as jq
+
+from helpers import assert_close
+from trajectories import kitti_drive, perturbed, tum_reference, write_kitti
 
 RELATIONS = {
     "translation": evo_metrics.PoseRelation.translation_part,

@@ -4,12 +4,13 @@ Tolerances: <= 1e-14 absolute in float64, <= 1e-6 in float32; the oracle is eval
 exact (rounded) inputs the dtype under test receives.
 """
 
+import jax.numpy as jnp
 import mpmath as mp
 import numpy as np
-import jax.numpy as jnp
 import pytest
 
 import jaxquat as jq
+
 from helpers import axis_angle_np
 
 mp.mp.dps = 50

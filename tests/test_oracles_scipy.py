@@ -1,11 +1,12 @@
 """rotate / multiply / to_matrix / angle / axis-angle against SciPy's Rotation (scalar-last)."""
 
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, from_scipy, random_quats, scipy_rotation, tol
 
 rng = np.random.default_rng(0)

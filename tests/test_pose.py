@@ -1,13 +1,14 @@
 """`jaxquat.pose`: rigid poses against SciPy's `RigidTransform` (NumPy, float64), group laws over
 broadcast batch shapes, dtypes, jit/vmap, and the shape errors."""
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from scipy.spatial.transform import RigidTransform, Rotation, Slerp
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, random_quats
 
 P = jq.pose

@@ -9,15 +9,16 @@ derivatives against float64 at the same input.
 
 import functools
 
-import mpmath
-import numpy as np
 import jax
 import jax.numpy as jnp
+import mpmath
+import numpy as np
 from jax.test_util import check_grads
 
 import jaxquat as jq
-from helpers import special_angles
 from jaxquat.pose._explog import v_threshold
+
+from helpers import special_angles
 
 P = jq.pose
 AXIS = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])

@@ -2,14 +2,15 @@
 trips, and finite, correct gradients — in particular at repeated singular values, where autodiff
 through `svd` is NaN."""
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, from_scipy, random_quats, scipy_rotation
 
 

@@ -1,14 +1,14 @@
 """Uniform sampling (statistical tests) and the chordal mean (SciPy oracle, gradients)."""
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from jax.test_util import check_grads
 from scipy import stats
-from scipy.spatial.transform import Rotation
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, axis_angle_np, from_scipy, random_quats, scipy_rotation, tol
 
 

@@ -1,14 +1,15 @@
 """slerp: endpoints, constant speed, symmetry, both forms, extrapolation, shortest arc."""
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
 import jaxquat as jq
+
 from helpers import assert_close, assert_quat_close, from_scipy, quat_pairs, random_quats, tol
 
 f64 = jnp.float64

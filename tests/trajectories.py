@@ -5,6 +5,7 @@ Poses are `(N, 7)` float64 `[w, x, y, z, tx, ty, tz]`.
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
 from tum import load_tum
 
 

@@ -5,12 +5,11 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.sharding import PartitionSpec as P
 from jaxtyping import ArrayLike
 
 from .._checks import check_nonnegative, check_positive
 from .._shapes import as_arrays, as_floats, batch_shape, check_last
-from jax.sharding import PartitionSpec as P
-
 from .._sharding import batch_parallel, explicit_mesh_in_context, explicit_spec
 from . import _closed, _iterative, _robust
 from ._result import FitResult

@@ -10,8 +10,8 @@ start, so implicit differentiation of the optimum gives the true derivative of t
 from __future__ import annotations
 
 import jax
-import jax.scipy.linalg
 import jax.numpy as jnp
+import jax.scipy.linalg
 import lineax as lx
 import optimistix as optx
 

@@ -17,9 +17,10 @@ class FitResult(eqx.Module):
         rms: `(...)` weighted root-mean-square residual `sqrt(Σ wᵢ ‖rᵢ‖² / Σ wᵢ)` of the plain
             (non-robust) residuals `rᵢ = s·rotate(q, sourceᵢ) + t − targetᵢ`.
         converged: `(...)` bool. Closed form: True unless an output is NaN. Iterative: the
-            solver reached its tolerance within `max_steps` and the answer is finite. **Gradients through an iterative fit are only correct
-            when this is True** (implicit differentiation assumes the optimum; measured 17 % off
-            after an unconverged 3-step solve).
+            solver reached its tolerance within `max_steps` and the answer is finite. **Gradients
+            through an iterative fit are only correct when this is True** (implicit
+            differentiation assumes the optimum; measured 17 % off after an unconverged 3-step
+            solve).
         degenerate: `(...)` bool: the data do not determine the rotation (rotation: all weighted
             source vectors parallel or zero; pose: all weighted points on one line, or no weight).
             The other fields are still finite, but the rotation about the undetermined axis is

@@ -90,7 +90,9 @@ def _shaped(key_times, times, source, target, weights, init):
     if key_times.ndim != 1 or key_times.shape[0] < 2:
         raise ValueError(f"{fn}: `key_times` must have shape (K,) with K >= 2, got shape {tuple(key_times.shape)}.")
     if times.ndim != 1 or times.shape[0] == 0:
-        raise ValueError(f"{fn}: `times` must have shape (N,) with N >= 1 observations, got shape {tuple(times.shape)}.")
+        raise ValueError(
+            f"{fn}: `times` must have shape (N,) with N >= 1 observations, got shape {tuple(times.shape)}."
+        )
     n, k = times.shape[0], key_times.shape[0]
     weights = jnp.ones(times.shape, dtype) if weights is None else jnp.asarray(weights, dtype)
     init = None if init is None else jnp.asarray(init, dtype)

@@ -6,18 +6,19 @@ interpolation, keyframe resampling. Same contract as the quaternion functions: l
 broadcast, dtypes kept, exact gradients at the removable singularities.
 """
 
-from ._algebra import (
-    apply as apply,
-    compose as compose,
-    difference as difference,
-    from_matrix as from_matrix,
-    from_parts as from_parts,
-    identity as identity,
-    inverse as inverse,
-    random as random,
-    to_matrix as to_matrix,
-    to_parts as to_parts,
-)
-from ._explog import exp as exp, log as log
-from ._dual import from_dual_quaternion as from_dual_quaternion, to_dual_quaternion as to_dual_quaternion
-from ._interpolate import interpolate as interpolate, resample as resample
+from ._algebra import apply as apply
+from ._algebra import compose as compose
+from ._algebra import difference as difference
+from ._algebra import from_matrix as from_matrix
+from ._algebra import from_parts as from_parts
+from ._algebra import identity as identity
+from ._algebra import inverse as inverse
+from ._algebra import random as random
+from ._algebra import to_matrix as to_matrix
+from ._algebra import to_parts as to_parts
+from ._dual import from_dual_quaternion as from_dual_quaternion
+from ._dual import to_dual_quaternion as to_dual_quaternion
+from ._explog import exp as exp
+from ._explog import log as log
+from ._interpolate import interpolate as interpolate
+from ._interpolate import resample as resample

@@ -19,7 +19,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
-from .._matrix import from_matrix as _quat_from_matrix, to_matrix as _quat_to_matrix
+from .._matrix import from_matrix as _quat_from_matrix
+from .._matrix import to_matrix as _quat_to_matrix
 from .._random import random as _random_quat
 from .._safe import rescale
 from .._shapes import as_floats, float_dtype, prepare
