@@ -89,12 +89,15 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     if symmetric:
         k = 3 - i - j
     sign = (i - j) * (j - k) * (k - i) // 2
-    w, *v, _ = rescale(*C.unstack(q))
+    w, *v = C.unstack(q)
     if symmetric:
         a, b, c, d = w, v[i], v[j], v[k] * sign
     else:
         a, b, c, d = w - v[j], v[i] + v[k] * sign, v[j] + w, v[k] * sign - v[i]
-    cd, ab = sqrt0(c * c + d * d), sqrt0(a * a + b * b)
+    # only the squares need the power-of-two rescale (the atan2s are scale-invariant): `cd`, `ab`
+    # are 2^-k times the true norms, consistently in `second` and in the lock tests below
+    sa, sb, sc, sd, _ = rescale(a, b, c, d)
+    cd, ab = sqrt0(sc * sc + sd * sd), sqrt0(sa * sa + sb * sb)
     second = 2.0 * jnp.arctan2(cd, ab)
     half_sum, half_diff = _safe_atan2(b, a), _safe_atan2(d, c)
     tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
