@@ -56,7 +56,8 @@ def log(q: ArrayLike) -> Quat:
         [0.  0.  0.5 0. ]
     """
     q = quats("log", q=q)
-    w, *v, unscale = rescale(*C.unstack(q))
+    raw = C.unstack(q)
+    w, *v, unscale = rescale(*raw)
     n2 = C.sumsq(*v)
     r2 = w * w + n2
     k = atan_ratio(n2, w)
@@ -64,7 +65,10 @@ def log(q: ArrayLike) -> Quat:
     k = jnp.where(on_negative_axis, 0.0, k)
     pi_x = jnp.where(on_negative_axis, jnp.pi, 0.0).astype(q.dtype)
     k = jnp.where(r2 < jnp.inf, k, jnp.nan)  # inf components: ln‖q‖ = inf, the angular part NaN
-    out = C.stack(0.5 * jnp.log(r2) + jnp.log(unscale), k * v[0] + pi_x, k * v[1], k * v[2])
+    # `k v_s = (k 2^-k) v`: the per-row factor takes the scale, so the output fusion reads the raw
+    # components instead of recomputing (or materialising) each scaled one (measured ~2x faster)
+    k = k * (1 / unscale)
+    out = C.stack(0.5 * jnp.log(r2) + jnp.log(unscale), k * raw[1] + pi_x, k * raw[2], k * raw[3])
     return jnp.where((r2 > 0)[..., None], out, jnp.nan)
 
 
