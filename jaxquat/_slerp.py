@@ -22,6 +22,8 @@ to q0, q1 and t are exact as ω → 0, ω = 0 included.
 
 from __future__ import annotations
 
+import functools
+
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
@@ -100,11 +102,13 @@ def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometri
     c1 = tuple(flip.astype(q0.dtype) * c for c in c1)
     d2 = C.sumsq(*(a - b for a, b in zip(c0, c1)))
     s2 = C.sumsq(*(a + b for a, b in zip(c0, c1)))
+    # A zero endpoint leaves d2 = s2 (ω = π/2) and a finite, wrong result: NaN instead (NaN
+    # endpoints are NaN through d2 already). The NaN goes into d2, before the weights, which it
+    # turns into NaN both: a select on k0 made XLA:CPU recompute the weight chain per output
+    # component (slerp 1.6-1.9x main's time; this costs ~3 %).
+    nonzero = [functools.reduce(jnp.logical_or, [x != 0 for x in c]) for c in (c0, c1)]
+    d2 = jnp.where(nonzero[0] & nonzero[1], d2, jnp.nan)
     k0, k1 = _slerp_weights(d2, s2, t)
-    # A zero endpoint leaves d2 = s2 (ω = π/2) and a finite, wrong result: NaN instead (also
-    # for NaN endpoints, whose `> 0` is False). Folding it into k0 keeps the output one fusion.
-    valid = (C.sumsq(*c0) > 0) & (C.sumsq(*c1) > 0)
-    k0 = jnp.where(valid, k0, jnp.nan)
     return C.stack(*(k0 * a + k1 * b for a, b in zip(c0, c1)))
 
 
