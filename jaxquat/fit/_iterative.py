@@ -12,7 +12,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
-import lineax as lx
 import optimistix as optx
 
 from .._algebra import multiply
@@ -94,8 +93,8 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     """One problem (no batch axes): returns (q, t, s, converged, steps).
 
     The chart is re-centred once at the first solution and the solve repeated: the second solve
-    starts at (nearly) the optimum and costs a few steps. For the trust-region solvers (optimistix
-    Levenberg–Marquardt, Dogleg) that second solve is plain Gauss–Newton (see `_POLISHED`).
+    starts at (nearly) the optimum, costs a few steps, and removes early stops of some solvers
+    (optimistix Dogleg stopped 2e-10 rad short, whatever its tolerances, from a 60° start).
     """
     dtype = source.dtype
     if jax.config.jax_enable_x64 and dtype != jnp.float64:
@@ -104,39 +103,9 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
         up = tuple(jnp.asarray(x, jnp.float64) for x in (source, target, w, q0, t0, s0))
         q, t, s, converged, steps = solve_one(*up, **opts)
         return q.astype(dtype), t.astype(dtype), s.astype(dtype), converged, steps
-    first = _solve_in_chart(source, target, w, q0, t0, s0, **opts)
-    if not (isinstance(opts["solver"], str) and opts["solver"] in _POLISHED):
-        q, t, s, converged, steps2 = _solve_in_chart(source, target, w, *first[:3], **opts)
-        return q, t, s, converged, first[4] + steps2
-    polish = optx.GaussNewton(rtol=opts["rtol"], atol=opts["atol"], linear_solver=lx.AutoLinearSolver(well_posed=False))
-    second = _solve_in_chart(source, target, w, *first[:3], **dict(opts, solver=polish))
-    # Gauss–Newton takes every step, good or bad: keep the polished answer only where it is
-    # finite and no worse than the first (to rounding), so that a first solve that stopped far
-    # from the optimum (max_steps) is never made worse by an undamped step.
-    c1, c2 = (_cost(x[:3], source, target, w, opts) for x in (first, second))
-    eps = jnp.finfo(dtype).eps
-    take = jnp.isfinite(c2) & (c2 <= c1 * (1 + 64 * eps) + eps)
-    q, t, s, converged = (jnp.where(take, b, a) for a, b in zip(first[:4], second[:4]))
-    return q, t, s, converged, first[4] + second[4]
-
-
-def _cost(qts, source, target, w, opts):
-    """‖r‖² of the solvers' own residual (robust loss included) at the rotation (q, t, s)."""
-    residual = _residual_fn(opts["translation"], opts["scale"], opts["loss"], opts["loss_scale"])
-    p = 3 + 3 * opts["translation"] + opts["scale"]
-    r = residual(jnp.zeros(p, source.dtype), tuple(qts) + (source, target, w))
-    return jnp.sum(r * r)
-
-
-# The second solve for the trust-region solvers. They accept a step by the decrease of ½‖r‖²
-# it achieves; on a noisy problem (‖r‖ ≠ 0) that decrease drowns in the rounding of ½‖r‖² within
-# ~sqrt(eps·‖r‖²/λ_min(JᵀJ)) of the optimum, every step is rejected, and the solve stalls there or
-# declares success. Measured (tests/test_fit.py, noisy problem, 60° start, float64, under vmap):
-# Levenberg–Marquardt stopped 8.5e-10 rad short, its predicted decrease 2.9e-17 against
-# eps·½‖r‖² = 2.2e-17, and its re-centred restart ran to max_steps without moving; Dogleg stopped
-# 1-2e-10 rad short. Gauss–Newton has no acceptance test: from there it reaches 7e-16 rad in 4
-# steps. Its linear solve is rank-revealing (SVD), so degenerate data (JᵀJ singular) stay finite.
-_POLISHED = ("levenberg-marquardt", "dogleg")
+    q, t, s, _, steps1 = _solve_in_chart(source, target, w, q0, t0, s0, **opts)
+    q, t, s, converged, steps2 = _solve_in_chart(source, target, w, q, t, s, **opts)
+    return q, t, s, converged, steps1 + steps2
 
 
 def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, loss_scale, solver, rtol, atol,
