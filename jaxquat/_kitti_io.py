@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._trajectory_io import TrajectoryFileError, _check_text, _read_bytes
+from ._trajectory_io import TrajectoryFileError, _check_text, _is_float, _read_bytes
 
 # KITTI's ground truth prints 7 significant digits, so its rotation blocks are orthonormal to
 # ~1e-6; anything much further off is not a rotation (a transposed file, a scaled estimate).
@@ -77,14 +77,6 @@ def _parse_row(path, number, text):
             f"(|RᵀR − I| = {off:.2g}, det = {np.linalg.det(r):.3g})"
         )
     return values
-
-
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-        return True
-    except ValueError:
-        return False
 
 
 def _poses(mats):
