@@ -99,9 +99,9 @@ HEADERS = [
 ]
 
 
-def _case(kind, relation, arg):
-    """(label, jaxquat function, evo function) of one benchmark case."""
-    evo_ape, evo_rpe = evo_cases()
+def _case(kind, relation, arg, with_evo=True):
+    """(label, jaxquat function, evo function or None) of one benchmark case."""
+    evo_ape, evo_rpe = evo_cases() if with_evo else (lambda *a: None, lambda *a: None)
     if kind == "ape":
         label = f"ape {relation}" + (f", {arg}" if arg else "")
         return (
@@ -119,17 +119,19 @@ def _case(kind, relation, arg):
 
 def rows(n, dtypes=("float64",), budget=2.0, skip_evo=False):
     """Table rows (`HEADERS`) for every case: jaxquat in each dtype, evo once (float64)."""
-    from evo.core.trajectory import PosePath3D
-
     ref, est = make_drive(n)
-    paths = tuple(
-        PosePath3D(positions_xyz=x[:, 4:], orientations_quat_wxyz=x[:, :4]) for x in (est, ref)
-    )
-    for p in paths:
-        _ = p.poses_se3  # build evo's matrices outside the timed calls
+    paths = ()
+    if not skip_evo:  # evo is optional (absent on an accelerator image)
+        from evo.core.trajectory import PosePath3D
+
+        paths = tuple(
+            PosePath3D(positions_xyz=x[:, 4:], orientations_quat_wxyz=x[:, :4]) for x in (est, ref)
+        )
+        for p in paths:
+            _ = p.poses_se3  # build evo's matrices outside the timed calls
     out = []
     for case in CASES:
-        label, ours, theirs = _case(*case)
+        label, ours, theirs = _case(*case, with_evo=not skip_evo)
         evo_s = reference = None
         if not skip_evo:
             t0 = time.perf_counter()
