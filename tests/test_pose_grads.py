@@ -36,11 +36,11 @@ def _twists(dtype):
     return np.concatenate([th[:, None] * AXIS, np.broadcast_to(V, (len(th), 3))], -1)
 
 
-def _check_grads(f, args, eps=1e-7):
-    """check_grads, order 2, both modes, run op by op: compiling the second-order programs of a
-    screw interpolation took 2.5x longer than running them eagerly (72 s against 28 s)."""
+def _check_grads(f, args, eps=1e-7, order=2):
+    """check_grads, both modes, run op by op: compiling the second-order programs of a screw
+    interpolation took 2.5x longer than running them eagerly (72 s against 28 s)."""
     with jax.disable_jit():
-        check_grads(f, args, order=2, modes=("fwd", "rev"), eps=eps, atol=1e-5, rtol=1e-5)
+        check_grads(f, args, order=order, modes=("fwd", "rev"), eps=eps, atol=1e-5, rtol=1e-5)
 
 
 # --- mpmath reference: the textbook closed forms at 100 digits ---------------------------------
@@ -174,7 +174,9 @@ def test_interpolate_check_grads_and_coincident_poses(x64):
     t = np.linspace(-0.5, 1.5, len(angles))
     for method in ("screw", "decoupled"):
         f = functools.partial(P.interpolate, method=method)
-        _check_grads(f, (a, b, t))
+        # order 2 where the removable singularities are (the screw's log/exp and V series);
+        # "decoupled" is jq.slerp (order 2 in test_gradient_contract.py) beside a linear lerp
+        _check_grads(f, (a, b, t), order=2 if method == "screw" else 1)
         # at a == b exactly: the pose stays put, d/dt = 0, d/da + d/db = I (finite, exact)
         ja, jb, jt = jax.jit(jax.jacfwd(f, argnums=(0, 1, 2)))(a[0], a[0], 0.3)
         np.testing.assert_allclose(np.asarray(jt), 0.0, atol=1e-12)
@@ -184,7 +186,8 @@ def test_interpolate_check_grads_and_coincident_poses(x64):
 def test_apply_compose_resample_check_grads(x64):
     a, b = _pair_rows(np.array([0.0, 1e-8, 1.0]))
     x = np.array([[1.0, -2.0, 0.5], [0.0, 0.0, 0.0], [3.0, 1.0, -1.0]])
-    _check_grads(lambda a, b, x: (P.apply(b, x), P.compose(a, b), P.inverse(b)), (a, b, x))
+    # rational maps, smooth wherever q ≠ 0 (no removable singularity): first order, both modes
+    _check_grads(lambda a, b, x: (P.apply(b, x), P.compose(a, b), P.inverse(b)), (a, b, x), order=1)
     times = np.array([0.0, 1.0, 2.5, 3.0])
     keys = np.concatenate([a[:1], b], 0)  # a stationary first segment: keys 0 and 1 coincide
     query = np.array([0.3, 1.7, 2.9, 3.4])
