@@ -7,6 +7,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat
+from ._public import public
 from ._safe import rescale
 from ._shapes import prepare
 
@@ -20,6 +21,7 @@ def _perpendicular(u):
     return C.cross(u, e)
 
 
+@public()
 def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
     """Unit quaternion of the smallest rotation taking direction `u` onto direction `v`.
 
@@ -43,6 +45,7 @@ def shortest_arc(u: ArrayLike, v: ArrayLike) -> Quat:
     return _shortest_arc("shortest_arc", u, v)
 
 
+@public()
 def from_two_vectors(u: ArrayLike, v: ArrayLike) -> Quat:
     """Alias of `shortest_arc` (errors name `from_two_vectors`): the rotation taking `u` onto `v`.
 

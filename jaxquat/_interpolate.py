@@ -13,6 +13,7 @@ from jaxtyping import Array, ArrayLike, Float
 from ._algebra import Quat, conjugate, multiply, normalize
 from ._checks import check_increasing, increasing
 from ._explog import exp, log
+from ._public import public
 from ._shapes import as_floats, check_last
 from ._sharding import batch_parallel, explicit_spec
 from ._slerp import slerp
@@ -102,6 +103,12 @@ def _spline_eval(q, m, i, u, h):
     return c / jnp.sqrt(jnp.sum(c * c, axis=-1, keepdims=True))
 
 
+def _times_check(fn):
+    """Concrete key times are checked before tracing; traced ones give NaN (see `_interpolate`)."""
+    return lambda times, *args, **kwargs: check_increasing(fn, "times", times)
+
+
+@public(static=("method", "outside"), check=_times_check("interpolate"))
 def interpolate(
     times: ArrayLike,
     quats: ArrayLike,
@@ -195,6 +202,7 @@ def _time_derivative(fn, query):
     return jax.jvp(fn, (query,), (jnp.ones_like(query),))
 
 
+@public(static=("method", "outside"), check=_times_check("angular_velocity"))
 def angular_velocity(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *, method: str = "slerp",
                      outside: str = "clamp") -> Float[Array, "*batch 3"]:
     """Angular velocity `ω` (rad per time unit, fixed/space frame) of `interpolate(...)` at `query`.
@@ -218,6 +226,7 @@ def angular_velocity(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *, me
     return 2.0 * multiply(dq, conjugate(q))[..., 1:]
 
 
+@public(static=("method", "outside"), check=_times_check("angular_acceleration"))
 def angular_acceleration(times: ArrayLike, quats: ArrayLike, query: ArrayLike, *, method: str = "spline",
                          outside: str = "clamp") -> Float[Array, "*batch 3"]:
     """Angular acceleration `dω/dt` of `interpolate(...)` at `query`, shape `(..., *Q, 3)`.

@@ -8,9 +8,15 @@ from jaxtyping import ArrayLike
 from ._algebra import Quat
 from ._checks import check_nonnegative
 from ._eig import top_eigh
+from ._public import public
 from ._shapes import as_floats, batch_shape, check_last
 
 
+def _check_weights(q, weights=None):
+    check_nonnegative("mean", "weights", weights)  # concrete weights; traced negative ones give NaN
+
+
+@public(check=_check_weights)
 def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
     """Weighted chordal mean of orientations `q` `(..., M, 4)` along axis −2, shape `(..., 4)`.
 

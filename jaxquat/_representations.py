@@ -29,6 +29,7 @@ from jaxtyping import Array, ArrayLike, Float
 from . import _components as C
 from ._algebra import Quat
 from ._matrix import Matrix, _shepperd, nearest_quaternion, to_matrix
+from ._public import public
 from ._safe import rescale
 from ._shapes import prepare, quats
 
@@ -48,6 +49,7 @@ def _unit(v):
     return C.stack(*(ci / n for ci in c))
 
 
+@public()
 def matrix_from_6d(x: ArrayLike) -> Matrix:
     """Rotation matrix `(..., 3, 3)` from a 6D vector `[a₁, a₂]` by Gram–Schmidt.
 
@@ -71,6 +73,7 @@ def matrix_from_6d(x: ArrayLike) -> Matrix:
     return jnp.stack([b1, b2, b3], axis=-1)
 
 
+@public()
 def matrix_to_6d(m: ArrayLike) -> Vec6:
     """The 6D vector `[R[:, 0], R[:, 1]]` of a rotation matrix, shape `(..., 6)`.
 
@@ -83,6 +86,7 @@ def matrix_to_6d(m: ArrayLike) -> Vec6:
     return jnp.concatenate([m[..., :, 0], m[..., :, 1]], axis=-1)
 
 
+@public()
 def from_6d(x: ArrayLike) -> Quat:
     """Unit quaternion (`w ≥ 0`) of the 6D representation: `from_matrix(matrix_from_6d(x))`.
 
@@ -95,6 +99,7 @@ def from_6d(x: ArrayLike) -> Quat:
     return _shepperd(matrix_from_6d(x))  # a rotation by construction: no projection needed
 
 
+@public()
 def to_6d(q: ArrayLike) -> Vec6:
     """6D representation `[R[:, 0], R[:, 1]]` of a quaternion, shape `(..., 6)`; `from_6d` inverts it.
 
@@ -106,6 +111,7 @@ def to_6d(q: ArrayLike) -> Vec6:
     return matrix_to_6d(to_matrix(quats("to_6d", q=q)))
 
 
+@public()
 def from_9d(x: ArrayLike) -> Quat:
     """Unit quaternion (`w ≥ 0`) of the rotation nearest to `M = x.reshape(..., 3, 3)`.
 
@@ -126,6 +132,7 @@ def from_9d(x: ArrayLike) -> Quat:
     return nearest_quaternion(x.reshape(x.shape[:-1] + (3, 3)))
 
 
+@public()
 def matrix_from_9d(x: ArrayLike) -> Matrix:
     """The rotation matrix nearest to `x.reshape(..., 3, 3)`, shape `(..., 3, 3)` (see `from_9d`).
 
@@ -140,6 +147,7 @@ def matrix_from_9d(x: ArrayLike) -> Matrix:
     return to_matrix(nearest_quaternion(x.reshape(x.shape[:-1] + (3, 3))))
 
 
+@public()
 def to_9d(q: ArrayLike) -> Vec9:
     """The 9D representation of a quaternion: its rotation matrix flattened row-major, `(..., 9)`.
 

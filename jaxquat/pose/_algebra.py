@@ -21,6 +21,7 @@ from jaxtyping import Array, ArrayLike, Float
 from .. import _components as C
 from .._matrix import from_matrix as _quat_from_matrix
 from .._matrix import to_matrix as _quat_to_matrix
+from .._public import public
 from .._random import random as _random_quat
 from .._safe import rescale
 from .._shapes import as_floats, float_dtype, prepare
@@ -112,6 +113,7 @@ def identity(shape: int | tuple[int, ...] = (), dtype=None) -> Pose:
     return jnp.broadcast_to(jnp.array([1, 0, 0, 0, 0, 0, 0], dtype=dtype), shape + (7,))
 
 
+@public()
 def from_parts(q: ArrayLike, t: ArrayLike) -> Pose:
     """Pack a rotation `q` `(..., 4)` and a translation `t` `(..., 3)` into a pose `(..., 7)`.
 
@@ -127,6 +129,7 @@ def from_parts(q: ArrayLike, t: ArrayLike) -> Pose:
     return jnp.concatenate([q, t], axis=-1)
 
 
+@public()
 def to_parts(T: ArrayLike) -> tuple[Float[Array, "*batch 4"], Vec3]:
     """Unpack a pose `(..., 7)` into `(q, t)`: the quaternion `(..., 4)` and translation `(..., 3)`.
 
@@ -140,6 +143,7 @@ def to_parts(T: ArrayLike) -> tuple[Float[Array, "*batch 4"], Vec3]:
     return T[..., :4], T[..., 4:]
 
 
+@public()
 def apply(T: ArrayLike, p: ArrayLike) -> Vec3:
     """Move points by the pose: `rotate(q, p) + t`, shape `broadcast(T, p)[:-1] + (3,)`.
 
@@ -171,6 +175,7 @@ def _apply_one(T, p):
     return C.stack(*(m[i, 0] * x[0] + m[i, 1] * x[1] + m[i, 2] * x[2] + T[4 + i] for i in range(3)))
 
 
+@public()
 def compose(b: ArrayLike, a: ArrayLike) -> Pose:
     """The pose that applies `a` then `b`: `[qb qa, rotate(qb, ta) + tb]` (matrix order `T_b T_a`).
 
@@ -188,6 +193,7 @@ def compose(b: ArrayLike, a: ArrayLike) -> Pose:
     return pack(*compose_c(split(b), split(a)))
 
 
+@public()
 def inverse(T: ArrayLike) -> Pose:
     """Inverse pose `[q⁻¹, −rotate(q⁻¹, t)]`, with the true quaternion inverse `q*/‖q‖²`.
 
@@ -207,6 +213,7 @@ def inverse(T: ArrayLike) -> Pose:
     return pack(tuple(c / den for c in (w, -x, -y, -z)), tuple(-c for c in rotate(qc, t)))
 
 
+@public()
 def difference(a: ArrayLike, b: ArrayLike) -> Pose:
     """The pose `d = b a⁻¹` with `compose(d, a) == b`, shape `broadcast(a, b)`.
 
@@ -224,6 +231,7 @@ def difference(a: ArrayLike, b: ArrayLike) -> Pose:
     return pack(*difference_c(split(a), split(b)))
 
 
+@public()
 def to_matrix(T: ArrayLike) -> Matrix4:
     """Homogeneous 4×4 matrix `[[R, t], [0, 1]]`, shape `(..., 4, 4)`; `R = jaxquat.to_matrix(q)`.
 
@@ -241,6 +249,7 @@ def to_matrix(T: ArrayLike) -> Matrix4:
     return jnp.concatenate([top, bottom], axis=-2)
 
 
+@public()
 def from_matrix(m: ArrayLike) -> Pose:
     """Pose of a homogeneous matrix `(..., 4, 4)` (or its top `(..., 3, 4)` block), shape `(..., 7)`.
 

@@ -10,12 +10,14 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
+from .._public import public
 from .._shapes import prepare
 from ._algebra import Pose, conj, pack, split
 
 DualQuat = Float[Array, "*batch 8"]
 
 
+@public()
 def to_dual_quaternion(T: ArrayLike) -> DualQuat:
     """Dual quaternion `[q, ½ [0, t] q]` of a pose, shape `(..., 8)` (real part first, scalar-first).
 
@@ -33,6 +35,7 @@ def to_dual_quaternion(T: ArrayLike) -> DualQuat:
     return C.stack(*q, *dual)
 
 
+@public()
 def from_dual_quaternion(dq: ArrayLike) -> Pose:
     """Pose `[r, 2 vec(d r*)/‖r‖²]` of a dual quaternion `r + ε d`, shape `(..., 7)`.
 

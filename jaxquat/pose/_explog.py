@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
+from .._public import public
 from .._safe import _horner, atan_ratio, rescale, sinc_cos_sq
 from .._shapes import prepare
 from ._algebra import Pose, pack, split
@@ -47,6 +48,7 @@ def _switched(s, series, closed_numerator):
     return jnp.where(small, _horner(s_series, series), closed_numerator / s_closed)
 
 
+@public()
 def exp(xi: ArrayLike) -> Pose:
     """SE(3) exponential of a twist `ξ = [ω, v]` `(..., 6)`: the pose `[exp_q(ω), V(ω) v]` `(..., 7)`.
 
@@ -79,6 +81,7 @@ def exp(xi: ArrayLike) -> Pose:
     return pack((cos_h, *(k * wi for wi in w)), t)
 
 
+@public()
 def log(T: ArrayLike) -> Twist:
     """SE(3) logarithm: the twist `[ω, V(ω)⁻¹ t]` `(..., 6)` of a pose `(..., 7)`, with `exp(log(T)) == T`.
 

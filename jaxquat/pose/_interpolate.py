@@ -7,6 +7,7 @@ from jaxtyping import ArrayLike
 
 from .._checks import check_increasing, increasing
 from .._interpolate import _segments
+from .._public import public
 from .._shapes import as_floats, check_last, prepare
 from .._slerp import slerp
 from ._algebra import Pose, compose_c, difference_c, pack, split
@@ -30,6 +31,7 @@ def _interpolate(a, b, t, method):
     return jnp.concatenate([q, u * a[..., 4:] + t[..., None] * b[..., 4:]], axis=-1)
 
 
+@public(static=("method",))
 def interpolate(a: ArrayLike, b: ArrayLike, t: ArrayLike, *, method: str = "screw") -> Pose:
     """Pose between `a` (t = 0) and `b` (t = 1); `t` outside [0, 1] extrapolates.
 
@@ -70,6 +72,11 @@ def interpolate(a: ArrayLike, b: ArrayLike, t: ArrayLike, *, method: str = "scre
     return _interpolate(a, b, t, method)
 
 
+def _check_times(times, *args, **kwargs):
+    check_increasing("pose.resample", "times", times)  # concrete times; traced ones give NaN below
+
+
+@public(static=("method", "outside"), check=_check_times)
 def resample(
     times: ArrayLike,
     poses: ArrayLike,

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
+from .._public import public
 from .._safe import sqrt0
 from .._shapes import batch_shape, prepare
 from ._algebra import difference_c, pack, rotate, split
@@ -20,6 +21,7 @@ from ._explog import log
 Scalar = Float[Array, "*batch"]
 
 
+@public()
 def pose_geodesic_squared(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.0,
                           translation_weight: ArrayLike = 1.0) -> Scalar:
     """Weighted squared twist norm `wr ‖ω‖² + wt ‖v‖²` of `[ω, v] = log(b a⁻¹)`, shape `(...)`.
@@ -56,6 +58,7 @@ def _twist_sq(a, b, rotation_weight, translation_weight):
     return wr * C.sumsq(*xi[:3]) + wt * C.sumsq(*xi[3:])  # in `work`: callers round back
 
 
+@public()
 def pose_geodesic(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.0,
                   translation_weight: ArrayLike = 1.0) -> Scalar:
     """Weighted twist norm `sqrt(wr ‖ω‖² + wt ‖v‖²)` of `log(b a⁻¹)`, shape `(...)`.
@@ -75,6 +78,7 @@ def pose_geodesic(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.
     return sqrt0(_twist_sq(a, b, rotation_weight, translation_weight)).astype(a.dtype)
 
 
+@public()
 def pose_point_transfer(a: ArrayLike, b: ArrayLike, points: ArrayLike, weights: ArrayLike | None = None) -> Scalar:
     """Weighted mean `Σᵢ wᵢ ‖apply(a, xᵢ) − apply(b, xᵢ)‖² / Σᵢ wᵢ` over points `(..., M, 3)`.
 
