@@ -6,6 +6,7 @@ Quaternions are `(..., 4)` arrays, scalar-first `[w, x, y, z]`, Hamilton convent
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
@@ -290,21 +291,58 @@ def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
         1.0
     """
     a, b = quats("angle_between", a=a, b=b)
+    return _angle_between(a, b)
+
+
+@jax.custom_jvp
+def _angle_between(a, b):
     w, v = _relative(a, b)
     return 2.0 * _half_angle(w, C.sumsq(*v))
 
 
-def _relative(a, b):
-    """`(w, vec)` of `b a*` for `a`, `b` each rescaled: exact zeros at `b = ±a·2^k`.
+@_angle_between.defjvp
+def _angle_between_jvp(primals, tangents):
+    """`dθ = 2 (|w| v̂·dv − sign(w) ‖v‖ dw) / (‖v‖² + w²)` for `(w, v) = b a*` (rescaled).
 
-    `w` is NaN if `a` or `b` is zero (their rescale factor is 0): `vec((0 − a) a*)` is only
-    rounding, which the angle would read as θ = π; and if `⟨a, b⟩` is infinite.
+    Autodiff of the value's branches (series, float32 atan polynomial, selects) ran the gradient
+    at ~9x the forward; this rule is a few products of the forward's intermediates, contracted
+    with the tangents by `row_dot`. In components: `∂θ/∂b = k₁ [0, v̂] a − k₂ a` and
+    `∂θ/∂a = −k₁ [0, v̂] b − k₂ b` (`k₁ = 2|w|/den`, `k₂ = 2 sign(w) ‖v‖/den`; the scaled
+    components' gradients times the scale `2^-k`). Exactly 0 at a match (`v = 0`: `v̂` is taken
+    as 0) and at θ = π (`w = 0`), as documented; differentiable again for Hessians.
+    """
+    (a, b), (da, db) = primals, tangents
+    ca, ua, cb, ub, w, v = _relative_parts(a, b)
+    n2 = C.sumsq(*v)
+    has_v = n2 != 0
+    n = jnp.sqrt(jnp.where(has_v, n2, jnp.ones_like(n2)))
+    vh = tuple(jnp.where(has_v, c / n, jnp.zeros_like(c)) for c in v)
+    den = n2 + w * w
+    k1 = 2.0 * abs0(w) / den
+    k2 = jnp.where(has_v, 2.0 * jnp.sign(w) * n, jnp.zeros_like(n)) / den
+    xa, xb = C.pure_times(vh, ca), C.pure_times(vh, cb)
+    grad_b = tuple((k1 * x - k2 * c) / ub for x, c in zip(xa, ca))
+    grad_a = tuple((-k1 * x - k2 * c) / ua for x, c in zip(xb, cb))
+    return _angle_between(a, b), C.row_dot(grad_a, da) + C.row_dot(grad_b, db)
+
+
+def _relative_parts(a, b):
+    """`(a 2^-j, 2^j, b 2^-k, 2^k, w, vec)` with `(w, vec)` of `b a*` from the rescaled inputs.
+
+    Exact zeros at `b = ±a·2^k`. `w` is NaN if `a` or `b` is zero (their rescale factor is 0):
+    `vec((0 − a) a*)` is only rounding, which the angle would read as θ = π; and if `⟨a, b⟩` is
+    infinite.
     """
     *ca, ua = rescale(*C.unstack(a))
     *cb, ub = rescale(*C.unstack(b))
     w, v = C.relative_vector(ca, cb)
     # infinite `⟨a, b⟩`: NaN (atan2(inf, inf) would read as a finite angle)
-    return jnp.where((ua > 0) & (ub > 0) & (jnp.abs(w) < jnp.inf), w, jnp.nan), v
+    return ca, ua, cb, ub, jnp.where((ua > 0) & (ub > 0) & (jnp.abs(w) < jnp.inf), w, jnp.nan), v
+
+
+def _relative(a, b):
+    """`(w, vec)` of `b a*` for `a`, `b` each rescaled (see `_relative_parts`)."""
+    return _relative_parts(a, b)[4:]
 
 
 def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:

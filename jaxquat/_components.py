@@ -8,16 +8,29 @@ once, computing on whole `(...)` arrays, and stacking once at the end runs 2-4x 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 
+@jax.custom_jvp
 def unstack(x):
     """Split the trailing axis into a tuple of `(...)` arrays.
 
     `moveaxis` first: XLA:CPU then reads each component as a contiguous row of a `(4, ...)`
     array, which measured 1.5-2x faster than strided `x[..., i]` slices (benchmarks/).
+
+    The derivative rule takes strided slices instead (the same values): reverse mode transposes
+    them into pads that write the `(..., 4)` cotangent in place, where the transposed `moveaxis`
+    left each cotangent column-major, and with two of them (a gradient in `a` and `b`) XLA:CPU
+    added a transposing copy per output (multiply's gradient ran 16x its forward; 4x with this).
     """
     return tuple(jnp.moveaxis(x, -1, 0))
+
+
+@unstack.defjvp
+def _unstack_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return unstack(x), tuple(dx[..., i] for i in range(x.shape[-1]))
 
 
 def stack(*components):
@@ -56,6 +69,29 @@ def relative_vector(a, b):
     dw, dx, dy, dz = (bi - c * ai for ai, bi in zip(a, b))
     cx, cy, cz = cross((dx, dy, dz), (ax, ay, az))
     return dot, (aw * dx - dw * ax - cx, aw * dy - dw * ay - cy, aw * dz - dw * az - cz)
+
+
+def pure_times(v, c):
+    """Hamilton product `[0, v] c` of a pure quaternion and a component tuple `(w, x, y, z)`.
+
+    The adjoint of `x ↦ vec(x c*)` applied to `v` (`⟨v, vec(x c*)⟩ = ⟨[0, v] c, x⟩`), which the
+    distance derivative rules use: `[−v·c_v, c_w v + v × c_v]`.
+    """
+    cw, *cv = c
+    vxc = cross(v, cv)
+    return (-(v[0] * cv[0] + v[1] * cv[1] + v[2] * cv[2]), *(cw * vi + ci for vi, ci in zip(v, vxc)))
+
+
+def row_dot(coefficients, dx):
+    """`Σᵢ coefficients[i] · dx[..., i]`: a tangent rule's contraction with an `(..., 4)` tangent.
+
+    Strided slices of the tangent, not `unstack`: reverse mode transposes them into one fusion
+    writing the `(..., 4)` cotangent row by row (see `unstack`).
+    """
+    out = coefficients[0] * dx[..., 0]
+    for i in range(1, len(coefficients)):
+        out = out + coefficients[i] * dx[..., i]
+    return out
 
 
 def matrix_entries(w, x, y, z):

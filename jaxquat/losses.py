@@ -27,6 +27,7 @@ outputs are fine); a zero quaternion or a NaN component gives NaN (never a perfe
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
@@ -80,13 +81,38 @@ def quaternion_distance(q: ArrayLike, p: ArrayLike) -> Scalar:
     return _sin_sq_half(*quats("losses.quaternion_distance", q=q, p=p))
 
 
-def _sin_sq_half(q, p):
+def _sin_sq_parts(q, p):
     # ‖q‖²‖p‖² − ⟨q, p⟩² = ‖vec(p q*)‖² (Lagrange's identity): summing squares of the vector part
     # keeps full relative precision as θ → 0, where `1 − ⟨q̂, p̂⟩²` cancels to ~eps/θ². Rescaled
     # inputs keep the squares finite; `relative_vector` makes the vector exactly 0 at a match.
-    qc, pc = rescale(*C.unstack(q))[:4], rescale(*C.unstack(p))[:4]
+    *qc, uq = rescale(*C.unstack(q))
+    *pc, up = rescale(*C.unstack(p))
     _, v = C.relative_vector(qc, pc)
-    return C.sumsq(*v) / (C.sumsq(*qc) * C.sumsq(*pc))
+    nq, np_ = C.sumsq(*qc), C.sumsq(*pc)
+    return qc, uq, nq, pc, up, np_, v, C.sumsq(*v) / (nq * np_)
+
+
+@jax.custom_jvp
+def _sin_sq_half(q, p):
+    return _sin_sq_parts(q, p)[-1]
+
+
+@_sin_sq_half.defjvp
+def _sin_sq_half_jvp(primals, tangents):
+    """`s = ‖v‖²/(‖q‖²‖p‖²)` with `v = vec(p q*)`: `∂s/∂p = 2 ([0, v] q/(‖q‖²‖p‖²) − s p/‖p‖²)`,
+    `∂s/∂q = −2 ([0, v] p/(‖q‖²‖p‖²) + s q/‖q‖²)` on the rescaled components (times the scale).
+
+    Autodiff of the value (rescale, difference form, quotient) ran chordal's gradient at ~30x
+    its forward; these few products of the forward's intermediates, contracted with the
+    tangents by `row_dot`, are exactly 0 at a match (`v = 0`, `s = 0`) and differentiable again.
+    """
+    (q, p), (dq, dp) = primals, tangents
+    qc, uq, nq, pc, up, np_, v, s = _sin_sq_parts(q, p)
+    k = 2.0 / (nq * np_)
+    xq, xp = C.pure_times(v, qc), C.pure_times(v, pc)
+    grad_p = tuple((k * x - 2.0 * s / np_ * c) / up for x, c in zip(xq, pc))
+    grad_q = tuple((-k * x - 2.0 * s / nq * c) / uq for x, c in zip(xp, qc))
+    return _sin_sq_half(q, p), C.row_dot(grad_q, dq) + C.row_dot(grad_p, dp)
 
 
 def chordal_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
