@@ -9,7 +9,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat, Vec3
-from ._safe import rescale, sqrt0
+from ._safe import atan2_nonneg, rescale, sqrt0
 from ._shapes import prepare, quats
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
@@ -54,9 +54,17 @@ def from_euler(angles: ArrayLike, seq: str) -> Quat:
 
 
 def _safe_atan2(y, x):
-    """atan2 with a zero (not NaN) gradient at the origin (the gimbal-lock case)."""
+    """atan2 with a zero (not NaN) gradient at the origin (the gimbal-lock case).
+
+    Through `atan2_nonneg` on `|y|` (float32: the Cephes polynomial; XLA:CPU's `atan2` dominated
+    `to_euler`, 107 -> 65 ms at N = 1e6, jaxlie 80; float64: `jnp.arctan2`). `|y|` is taken as a select so
+    that its derivative at `y = 0` is 1, not `jnp.abs`'s 0: the angle's derivative there is
+    `1/x`, not 0.
+    """
     origin = (y == 0) & (x == 0)
-    return jnp.where(origin, 0.0, jnp.arctan2(y, jnp.where(origin, 1.0, x)))
+    neg = y < 0
+    angle = atan2_nonneg(jnp.where(neg, -y, y), jnp.where(origin, jnp.ones_like(x), x))
+    return jnp.where(origin, 0.0, jnp.where(neg, -angle, angle))
 
 
 def to_euler(q: ArrayLike, seq: str) -> Vec3:
@@ -98,7 +106,7 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     # are 2^-k times the true norms, consistently in `second` and in the lock tests below
     sa, sb, sc, sd, _ = rescale(a, b, c, d)
     cd, ab = sqrt0(sc * sc + sd * sd), sqrt0(sa * sa + sb * sb)
-    second = 2.0 * jnp.arctan2(cd, ab)
+    second = 2.0 * atan2_nonneg(cd, ab)  # both ≥ 0
     half_sum, half_diff = _safe_atan2(b, a), _safe_atan2(d, c)
     tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
     at_zero, at_pi = cd <= tiny, ab <= tiny

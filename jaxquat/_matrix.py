@@ -43,25 +43,28 @@ def _entries(m):
 def _shepperd(m):
     """Shepperd's quaternion of a rotation matrix, canonical (`w ≥ 0`); see `from_matrix`.
 
-    The candidate with the largest diagonal term is picked by a three-comparison tournament
-    (pairs, then winners) and the `w ≥ 0` sign is folded into the normalising scale: jaxlie's
-    case choice in jaxquat's layout, measured 2.3× faster than an `argmax` and `select`.
+    The candidate is chosen by Day's three comparisons of diagonal entries (as jaxlie does): of
+    the four diagonal terms `4 q_k²` (summing to 4) it picks the larger of a pair whose sum is at
+    least 2, so the one normalised is ≥ 1. The candidates are built and selected as `(..., 4)`
+    rows and normalised by a row sum with the `w ≥ 0` sign folded into the scale: measured ~4×
+    faster than the same choice on component tuples, whose per-row scale XLA:CPU recomputed in
+    each output component.
+    > M. Day, "Converting a rotation matrix to a quaternion", Insomniac Games, 2015.
     """
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = _entries(m)
+    sx, sy, sz = m21 - m12, m02 - m20, m10 - m01  # 4w (x, y, z)
+    pxy, pxz, pyz = m01 + m10, m02 + m20, m12 + m21  # 4xy, 4xz, 4yz
     cand = (
-        (1.0 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01),
-        (m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20),
-        (m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21),
-        (m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22),
+        jnp.stack([1.0 + m00 + m11 + m22, sx, sy, sz], axis=-1),  # 4w q
+        jnp.stack([sx, 1.0 + m00 - m11 - m22, pxy, pxz], axis=-1),  # 4x q
+        jnp.stack([sy, pxy, 1.0 - m00 + m11 - m22, pyz], axis=-1),  # 4y q
+        jnp.stack([sz, pxz, pyz, 1.0 - m00 - m11 + m22], axis=-1),  # 4z q
     )
-    d = [c[k] for k, c in enumerate(cand)]
-    first, second = d[0] >= d[1], d[2] >= d[3]
-    q01 = [jnp.where(first, a, b) for a, b in zip(cand[0], cand[1])]
-    q23 = [jnp.where(second, a, b) for a, b in zip(cand[2], cand[3])]
-    pick = jnp.maximum(d[0], d[1]) >= jnp.maximum(d[2], d[3])
-    q = [jnp.where(pick, a, b) for a, b in zip(q01, q23)]
-    scale = jnp.where(q[0] < 0, -1.0, 1.0).astype(q[0].dtype) / jnp.sqrt(C.sumsq(*q))
-    return C.stack(*(scale * c for c in q))
+    # m22 < 0: x² + y² ≥ w² + z², then the larger of x², y² (m00 > m11); else of w², z²
+    xy, wz = (m22 < 0)[..., None], (m00 < -m11)[..., None]
+    q = jnp.where(xy, jnp.where((m00 > m11)[..., None], cand[1], cand[2]), jnp.where(wz, cand[3], cand[0]))
+    scale = jnp.where(q[..., 0] < 0, -1.0, 1.0).astype(q.dtype) / jnp.sqrt(jnp.sum(q * q, axis=-1))
+    return q * scale[..., None]
 
 
 @jax.jit  # an eigen-solve: eager op-by-op dispatch of it (check_grads, notebooks) took minutes
@@ -140,9 +143,10 @@ def from_matrix(m: ArrayLike) -> Quat:
     """Unit quaternion (canonical, `w ≥ 0`) of the rotation nearest to a 3×3 matrix, `(..., 4)`.
 
     Rotation matrices (orthonormal to 64 float eps, `det > 0`) take Shepperd's method: the four
-    vectors `4 q_k q` (k = w, x, y, z) are formed from sums and differences of entries, and the
-    one with the largest diagonal term `4 q_k²` (the largest of `1 + tr`, `1 + 2 m00 − tr`, …)
-    is normalised; it is never small (≥ 1 for a rotation), so the result is exact at and near
+    vectors `4 q_k q` (k = w, x, y, z) are formed from sums and differences of entries, and one
+    with a large diagonal term `4 q_k²` (of `1 + tr`, `1 + 2 m00 − tr`, …; picked by Day's three
+    comparisons of diagonal entries, the larger of a pair summing to ≥ 2) is normalised; it is
+    never small (≥ 1 for a rotation), so the result is exact at and near
     180°, where `(m21 − m12)/(4w)` formulas divide by ~0. The sign is canonicalised (`w ≥ 0`), as
     SciPy does, so smooth paths away from 180° never flip sign (jaxlie returns `w < 0` for
     37.5 % of rotations).
