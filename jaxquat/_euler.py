@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
@@ -53,6 +54,7 @@ def from_euler(angles: ArrayLike, seq: str) -> Quat:
     return C.stack(*C.hamilton(C.hamilton(first, second), third))
 
 
+@jax.custom_jvp
 def _safe_atan2(y, x):
     """atan2 with a zero (not NaN) gradient at the origin (the gimbal-lock case).
 
@@ -65,6 +67,17 @@ def _safe_atan2(y, x):
     neg = y < 0
     angle = atan2_nonneg(jnp.where(neg, -y, y), jnp.where(origin, jnp.ones_like(x), x))
     return jnp.where(origin, 0.0, jnp.where(neg, -angle, angle))
+
+
+@_safe_atan2.defjvp
+def _safe_atan2_jvp(primals, tangents):
+    """`(x dy − y dx)/(x² + y²)`, 0 at the origin: autodiff of the polynomial's selects and
+    divides made `to_euler`'s gradient 3x its forward (6x jaxlie's)."""
+    (y, x), (dy, dx) = primals, tangents
+    r2 = x * x + y * y
+    origin = r2 == 0
+    inv = jnp.where(origin, jnp.zeros_like(r2), 1.0 / jnp.where(origin, jnp.ones_like(r2), r2))
+    return _safe_atan2(y, x), (x * dy - y * dx) * inv
 
 
 def to_euler(q: ArrayLike, seq: str) -> Vec3:
@@ -106,7 +119,7 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     # are 2^-k times the true norms, consistently in `second` and in the lock tests below
     sa, sb, sc, sd, _ = rescale(a, b, c, d)
     cd, ab = sqrt0(sc * sc + sd * sd), sqrt0(sa * sa + sb * sb)
-    second = 2.0 * atan2_nonneg(cd, ab)  # both ≥ 0
+    second = 2.0 * _safe_atan2(cd, ab)  # both ≥ 0 (and both 0 only for zero or NaN input)
     half_sum, half_diff = _safe_atan2(b, a), _safe_atan2(d, c)
     tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
     at_zero, at_pi = cd <= tiny, ab <= tiny

@@ -1,0 +1,68 @@
+"""The derivative rules written for speed (issue #11) against autodiff-free oracles.
+
+`unstack`'s slice rule (every primitive), the custom_jvp rules of `angle_between` and of the
+chordal family's sin²(θ/2), and `to_euler`'s atan2 rule: first and second derivatives against
+finite differences (float64, both modes), float32 gradients against float64 ones.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.test_util import check_grads
+
+import jaxquat as jq
+
+from helpers import random_quats
+
+rng = np.random.default_rng(11)
+
+_PAIRS = {
+    "multiply": lambda a, b: jnp.sum(jq.multiply(a, b) * jnp.array([0.3, -1.0, 0.7, 0.2], a.dtype)),
+    "angle_between": jq.angle_between,
+    "chordal": jq.losses.chordal,
+    "chordal_squared": jq.losses.chordal_squared,
+    "quaternion_distance": jq.losses.quaternion_distance,
+}
+_SINGLE = {
+    "to_euler xyz": lambda q: jnp.sum(jq.to_euler(q, "xyz") * jnp.array([1.0, -0.5, 0.25], q.dtype)),
+    "to_euler ZXZ": lambda q: jnp.sum(jq.to_euler(q, "ZXZ") * jnp.array([1.0, -0.5, 0.25], q.dtype)),
+    "to_matrix": lambda q: jnp.sum(jq.to_matrix(q) * jnp.arange(9.0, dtype=q.dtype).reshape(3, 3)),
+    "rotate": lambda q: jnp.sum(jq.rotate(q, jnp.array([0.3, -1.0, 2.0], q.dtype))),
+}
+
+
+def _pairs(n):
+    a = random_quats(rng, n) * rng.uniform(0.5, 2.0, (n, 1))
+    b = random_quats(rng, n) * rng.uniform(0.5, 2.0, (n, 1))
+    return jnp.asarray(a), jnp.asarray(b)
+
+
+def test_rules_match_finite_differences_to_second_order(x64):
+    a, b = _pairs(3)
+    for name, f in _PAIRS.items():
+        g = jax.jit(jax.vmap(f))
+        check_grads(lambda x, y: jnp.sum(g(x, y)), (a, b), order=2, modes=("fwd", "rev"), eps=1e-6)
+    for name, f in _SINGLE.items():
+        g = jax.jit(jax.vmap(f))
+        check_grads(lambda x: jnp.sum(g(x)), (a,), order=2, modes=("fwd", "rev"), eps=1e-6)
+
+
+def test_float32_gradients_agree_with_float64(x64):
+    a, b = _pairs(64)
+    for name, f in {**_PAIRS, **{k: (lambda f: lambda x, y: f(x))(v) for k, v in _SINGLE.items()}}.items():
+        grad = jax.jit(jax.vmap(jax.grad(f, argnums=(0, 1))))
+        g64 = grad(a, b)
+        g32 = grad(a.astype(jnp.float32), b.astype(jnp.float32))
+        for x32, x64_ in zip(g32, g64):
+            assert x32.dtype == jnp.float32
+            np.testing.assert_allclose(np.asarray(x32), np.asarray(x64_), rtol=2e-4, atol=2e-4, err_msg=name)
+
+
+def test_to_euler_gradient_where_an_atan2_argument_is_zero(dtype):
+    # the float32 atan2 folds y to |y|: its derivative in y at y = 0 must be 1/x, not jnp.abs's 0.
+    # The first angle of a rotation about x through the identity: d(angle)/dθ = 1 at θ = 0.
+    f = jax.grad(lambda t: jq.to_euler(jq.from_axis_angle(jnp.array([1.0, 0.0, 0.0], dtype), t), "xyz")[0])
+    for theta in (0.0, 0.3, -0.3):
+        np.testing.assert_allclose(float(f(jnp.asarray(theta, dtype))), 1.0, rtol=1e-5)
