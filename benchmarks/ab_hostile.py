@@ -1,7 +1,10 @@
-"""Interleaved A/B timing of the primitives: main's jaxquat (`jaxquat_old`) against this tree.
+"""Interleaved A/B timing of the primitives: another jaxquat tree (`jaxquat_old`) against this one.
 
     git archive main jaxquat | tar -x -C /tmp/old && mv /tmp/old/jaxquat /tmp/old/jaxquat_old
     PYTHONPATH=.:/tmp/old python benchmarks/ab_hostile.py [--n 1000000] [--repeats 25]
+
+(`git archive db38425 jaxquat` instead of main gives the tree before the hostile-input fixes, the
+baseline of issue #10's 10 % budget.)
 
 Both versions are jitted and run alternately in one process (the machine is shared, so only
 the minimum over the repeats of each is compared); float32, N rows. Written for issue #10 (the
