@@ -3,7 +3,9 @@
 * JAX functions are jitted; the first call (trace + compile + run) is reported apart as the
   compile time, then the median of repeats with `block_until_ready`.
 * Eager peers (NumPy, SciPy, numpy-quaternion) get the same median of repeats.
-* The memory floor of an op is (bytes read + bytes written) / measured streaming bandwidth.
+* The floor of an op is a fused elementwise XLA loop over the same bytes: it reads every element
+  of the op's inputs once and writes as many elements as the op's outputs (`floor_fn`), timed in
+  the same run as the op, so `op / floor` is a ratio measured under the same machine load.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import platform
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -48,6 +51,35 @@ def copy_bandwidth(nbytes=256 * 2**20):
     xj = jax.device_put(x.astype(np.float32))
     jax_s, _ = time_jax(lambda a: a * 2.0, xj, repeats=5)
     return max(2 * x.nbytes / np_s, 2 * xj.nbytes / jax_s)
+
+
+def floor_fn(n_out):
+    """A jitted fused elementwise loop reading its (flat) inputs once and writing `n_out` elements.
+
+    Each input is cut into chunks of `n_out` elements (the last one zero-padded, which XLA fuses
+    as an index-range select) and the chunks are summed: one loop fusion, every input element read
+    once, one `(n_out,)` output written; no transcendental work, so it is the memory floor that an
+    elementwise op over the same bytes can reach on this machine.
+    """
+
+    def fn(*flat):
+        acc = None
+        for x in flat:
+            for start in range(0, x.size, n_out):
+                chunk = x[start:start + n_out]
+                chunk = jnp.pad(chunk, (0, n_out - chunk.size))
+                acc = chunk if acc is None else acc + chunk
+        return acc * 2
+
+    return jax.jit(fn)
+
+
+def time_floor(fn, *args, **kw):
+    """Median seconds of the floor loop over the bytes `fn(*args)` reads and writes."""
+    n_out = sum(int(np.prod(o.shape)) for o in jax.tree.leaves(jax.eval_shape(fn, *args)))
+    flat = [jax.numpy.ravel(a) for a in jax.tree.leaves(args)]
+    run, _ = median_seconds(floor_fn(n_out), *flat, **kw)
+    return run
 
 
 def machine() -> str:

@@ -4,9 +4,11 @@
     python benchmarks/primitives.py                      # N = 1e3, 1e5, 1e6; float32, float64
     python benchmarks/primitives.py --sizes 1000000 --dtypes float32
 
-Prints median milliseconds after compilation (compile time in its own table), the memory floor
-(bytes read + written / measured copy bandwidth) and jaxquat's speed-up over the fastest JAX
-peer. Peers that are not installed, or fail on an op, show "—".
+Prints median milliseconds after compilation (compile time in its own table), the floor (a fused
+elementwise XLA loop over the same bytes as jaxquat's op, `_harness.floor_fn`, timed in the same
+run), jaxquat's time over it, and its speed-up over the fastest JAX peer; then a gradient table:
+`jax.grad` of `sum(op(x) * w)` for jaxquat beside its forward and beside jaxlie's and fastquat's
+gradients. Peers that are not installed, or fail on an op, show "—".
 """
 
 from __future__ import annotations
@@ -22,13 +24,14 @@ import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # float64 rows; float32 rows use float32 inputs
 
-from _harness import copy_bandwidth, fmt_ms, load_peer, machine, measure_op, print_table  # noqa: E402
+from _harness import fmt_ms, load_peer, machine, measure_op, print_table, time_floor  # noqa: E402
 
 import jaxquat as jq  # noqa: E402
 
-OPS = ["multiply", "rotate", "rotate_one", "slerp", "log", "exp", "grad_slerp"]
-# floats read + written per element, for the memory floor
-TRAFFIC = {"multiply": 12, "rotate": 10, "rotate_one": 6, "slerp": 13, "log": 8, "exp": 8, "grad_slerp": 26}
+FORWARD = ["multiply", "rotate", "rotate_one", "slerp", "log", "exp", "power", "from_rotvec", "to_rotvec"]
+# gradients of sum(op(...) * w) with respect to every floating input: "grad_" + op
+GRADIENT = ["slerp", "log", "exp", "power", "from_rotvec", "to_rotvec"]
+OPS = FORWARD + ["grad_" + op for op in GRADIENT]
 
 
 def make_data(n, dtype, seed=0):
@@ -39,23 +42,39 @@ def make_data(n, dtype, seed=0):
     q1 /= np.linalg.norm(q1, axis=-1, keepdims=True)
     cast = lambda x: np.asarray(x, dtype)  # noqa: E731
     return dict(q0=cast(q0), q1=cast(q1), v=cast(rng.normal(size=(n, 3))), t=cast(rng.random(n)),
-                w=cast(rng.normal(size=(n, 4))), p=cast(0.5 * rng.normal(size=(n, 4)) * [0, 1, 1, 1]))
+                w=cast(rng.normal(size=(n, 4))), w3=cast(rng.normal(size=(n, 3))),
+                p=cast(0.5 * rng.normal(size=(n, 4)) * [0, 1, 1, 1]))
+
+
+def with_gradients(ops):
+    """Add `grad_<op>` = grad of `sum(op(*args) * w)` in every argument, for the ops in GRADIENT."""
+    for op in GRADIENT:
+        if op not in ops:
+            continue
+        fn, names = ops[op]
+        weight = "w3" if op == "to_rotvec" else "w"
+
+        def loss(*args, fn=fn):
+            out = fn(*args[:-1])
+            return jnp.sum(jnp.stack([out.w, out.x, out.y, out.z], -1) * args[-1]) if hasattr(out, "w") else jnp.sum(out * args[-1])
+
+        ops["grad_" + op] = (jax.grad(loss, argnums=tuple(range(len(names.split())))), f"{names} {weight}")
+    return ops
 
 
 # --- each library: op -> (function, argument names); JAX ones are jitted ------------------------
 def jaxquat_ops():
-    def loss(a, b, t, w):
-        return jnp.sum(jq.slerp(a, b, t) * w)
-
-    return {
+    return with_gradients({
         "multiply": (jq.multiply, "q0 q1"),
         "rotate": (jq.rotate, "q0 v"),
         "rotate_one": (lambda a, v: jq.rotate(a[0], v), "q0 v"),
         "slerp": (jq.slerp, "q0 q1 t"),
         "log": (jq.log, "q0"),
         "exp": (jq.exp, "p"),
-        "grad_slerp": (jax.grad(loss, argnums=(0, 1, 2)), "q0 q1 t w"),
-    }
+        "power": (jq.power, "q0 t"),
+        "from_rotvec": (jq.from_rotvec, "v"),
+        "to_rotvec": (jq.to_rotvec, "q0"),
+    })
 
 
 def jaxlie_ops():
@@ -67,18 +86,17 @@ def jaxlie_ops():
         a, b = S(a), S(b)
         return (a @ S.exp(t[:, None] * (a.inverse() @ b).log())).wxyz
 
-    def loss(a, b, t, w):
-        return jnp.sum(slerp(a, b, t) * w)
-
-    return {
+    return with_gradients({
         "multiply": (lambda a, b: (S(a) @ S(b)).wxyz, "q0 q1"),
         "rotate": (lambda a, v: S(a).apply(v), "q0 v"),
         "rotate_one": (lambda a, v: S(a[0]).apply(v), "q0 v"),
         "slerp": (slerp, "q0 q1 t"),
-        "log": (lambda a: S(a).log(), "q0"),
+        "log": (lambda a: jnp.pad(0.5 * S(a).log(), ((0, 0), (1, 0))), "q0"),  # as a quaternion log
         "exp": (lambda p: S.exp(2.0 * p[:, 1:]).wxyz, "p"),
-        "grad_slerp": (jax.grad(loss, argnums=(0, 1, 2)), "q0 q1 t w"),
-    }
+        "power": (lambda a, t: S.exp(t[:, None] * S(a).log()).wxyz, "q0 t"),
+        "from_rotvec": (lambda v: S.exp(v).wxyz, "v"),
+        "to_rotvec": (lambda a: S(a).log(), "q0"),
+    })
 
 
 def fastquat_ops():
@@ -86,18 +104,15 @@ def fastquat_ops():
 
     arr = lambda q: jnp.stack([q.w, q.x, q.y, q.z], -1)  # noqa: E731
 
-    def loss(a, b, t, w):
-        return jnp.sum(arr(Q.from_array(a).slerp(Q.from_array(b), t)) * w)
-
-    return {
+    return with_gradients({
         "multiply": (lambda a, b: Q.from_array(a) * Q.from_array(b), "q0 q1"),
         "rotate": (lambda a, v: Q.from_array(a).rotate_vector(v), "q0 v"),
         "rotate_one": (lambda a, v: Q.from_array(a[0]).rotate_vector(v), "q0 v"),
-        "slerp": (lambda a, b, t: Q.from_array(a).slerp(Q.from_array(b), t), "q0 q1 t"),
-        "log": (lambda a: Q.from_array(a).log(), "q0"),
-        "exp": (lambda p: Q.from_array(p).exp(), "p"),
-        "grad_slerp": (jax.grad(loss, argnums=(0, 1, 2)), "q0 q1 t w"),
-    }
+        "slerp": (lambda a, b, t: arr(Q.from_array(a).slerp(Q.from_array(b), t)), "q0 q1 t"),
+        "log": (lambda a: arr(Q.from_array(a).log()), "q0"),
+        "exp": (lambda p: arr(Q.from_array(p).exp()), "p"),
+        "power": (lambda a, t: arr(Q.from_array(a) ** t), "q0 t"),
+    })
 
 
 def scipy_ops(xp_name):
@@ -146,27 +161,39 @@ EAGER_LIBS = {"scipy": lambda: scipy_ops("numpy"), "scipy-jax": lambda: scipy_op
 
 
 def run(sizes, dtypes, ops, budget):
-    bandwidth = copy_bandwidth()
     jax_libs = {k: load_peer(f) for k, f in JAX_LIBS.items()}
     eager_libs = {k: load_peer(f) for k, f in EAGER_LIBS.items()}
     libs = [k for k, v in {**jax_libs, **eager_libs}.items() if v is not None]
-    rows, compile_rows = [], []
+    rows, compile_rows, grad_rows = [], [], []
     for dtype in dtypes:
         for n in sizes:
             data = make_data(n, dtype)
             jdata = {k: jnp.asarray(v) for k, v in data.items()}
+            forward = {}
             for op in ops:
                 times, compiles = measure_op(op, jax_libs, eager_libs, data, jdata, budget)
-                floor = TRAFFIC[op] * n * np.dtype(dtype).itemsize / bandwidth
+                fn, names = jax_libs["jaxquat"][op]
+                floor = time_floor(fn, *(jdata[k] for k in names.split()), budget=budget)
                 peers = [times[k] for k in ("jaxlie", "fastquat") if k in times]
                 speedup = f"{min(peers) / times['jaxquat']:.1f}×" if peers and "jaxquat" in times else "—"
                 ratio = f"{times['jaxquat'] / floor:.1f}×" if "jaxquat" in times else "—"
                 rows.append([op, f"{n:.0e}", dtype, *(fmt_ms(times.get(k)) for k in libs), fmt_ms(floor), ratio, speedup])
                 if n == max(sizes):
                     compile_rows.append([op, dtype, *(f"{compiles[k]:.2f}" if k in compiles else "—" for k in JAX_LIBS)])
-    print(f"\nMachine: {machine()}; copy bandwidth {bandwidth / 1e9:.1f} GB/s\n")
-    print("Median ms per call after compilation:\n")
+                forward[op] = times
+                if op.startswith("grad_") and op[5:] in forward and "jaxquat" in times:
+                    fwd, peer_grads = forward[op[5:]].get("jaxquat"), [times.get(k) for k in ("jaxlie", "fastquat")]
+                    best = min((g for g in peer_grads if g), default=None)
+                    grad_rows.append([op[5:], f"{n:.0e}", dtype, fmt_ms(fwd), fmt_ms(times["jaxquat"]),
+                                      f"{times['jaxquat'] / fwd:.1f}×" if fwd else "—", *(fmt_ms(g) for g in peer_grads),
+                                      f"{best / times['jaxquat']:.1f}×" if best else "—"])
+    print(f"\nMachine: {machine()}\n")
+    print("Median ms per call after compilation (floor: a fused elementwise loop over the same bytes, same run):\n")
     print_table(["op", "N", "dtype", *libs, "floor", "jq/floor", "jq speed-up vs best JAX peer"], rows)
+    if grad_rows:
+        print("\nGradients, jax.grad of sum(op(x) * w) in every input, median ms:\n")
+        print_table(["op", "N", "dtype", "jq forward", "jq grad", "grad/forward", "jaxlie grad", "fastquat grad",
+                     "jq speed-up vs best peer grad"], grad_rows)
     print(f"\nCompile time, s (N = {max(sizes):.0e}):\n")
     print_table(["op", "dtype", *JAX_LIBS], compile_rows)
 

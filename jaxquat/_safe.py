@@ -61,6 +61,78 @@ def atan2_nonneg(n, w):
     return jnp.where(w < 0, jnp.pi - folded, folded)
 
 
+# --- float32 sine and cosine --------------------------------------------------------------------
+# XLA:CPU's sin and cos call a scalar libm routine per element (6-7 ms per 1e6 float32, where a
+# fused elementwise pass costs ~0.4): slerp, exp and from_rotvec spent most of their time there.
+# Cody–Waite reduction `r = x − k π/2` with π/2 split into parts of at most 11 significant bits
+# (so `k · part` is exact for |k| < 2^13 in float32 arithmetic, FMA or not) and a last part
+# rounded to float32 (its error, 8e-20 · k, is far below float32 resolution); then Cephes' sinf and
+# cosf minimax polynomials on |r| <= π/4. Measured against mpmath: <= 1.5 ulp on every float32
+# below the limit, including the points nearest the multiples of π/2 (a 3-part split as in
+# Cephes' sinf lost 5.8 ulp there already at |x| ~ 100, and 600 ulp past 1e3).
+# > https://github.com/jeremybarnes/cephes/blob/master/single/sinf.c
+_SINF = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)
+_COSF = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)
+_PIO2_PARTS = (1.5703125, 4.837512969970703125e-4, 7.549533620476723e-08, 2.5633440682570896e-12)
+SINCOS_LIMIT = 12800.0  # |x| below which the float32 reduction is exact (|k| < 2^13)
+
+
+@jax.custom_jvp
+def _sincos_poly(x):
+    """`(sin x, cos x)` for float32 `|x| < SINCOS_LIMIT` (polynomial, vectorises)."""
+    k = jnp.round(x * (2 / jnp.pi))
+    r = x
+    for part in _PIO2_PARTS:
+        r = r - k * part
+    z = r * r
+    sin_r = r + r * z * _horner(z, _SINF)
+    cos_r = 1.0 - 0.5 * z + z * z * _horner(z, _COSF)
+    quadrant = k.astype(jnp.int32) & 3  # sin x = (sin r, cos r, −sin r, −cos r)[quadrant]
+    odd = (quadrant & 1) == 1
+    sin_x, cos_x = jnp.where(odd, cos_r, sin_r), jnp.where(odd, sin_r, cos_r)
+    return jnp.where(quadrant >= 2, -sin_x, sin_x), jnp.where((quadrant == 1) | (quadrant == 2), -cos_x, cos_x)
+
+
+@_sincos_poly.defjvp
+def _sincos_poly_jvp(primals, tangents):
+    # the polynomial's own derivative is only a few ulp off cos; this rule is exact to the kernel's
+    # accuracy at every order (it calls the kernel again) and costs two multiplies
+    (x,), (dx,) = primals, tangents
+    s, c = _sincos_poly(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def _sincos_xla(x):
+    return jnp.sin(x), jnp.cos(x)
+
+
+def fast_sincos(dtype) -> bool:
+    """Whether `with_sincos` uses the float32 polynomial for this dtype (float64 keeps XLA's)."""
+    return jnp.finfo(dtype).bits <= 32
+
+
+def with_sincos(fn, reach, *operands):
+    """`fn(sincos, *operands)` with `sincos(x) -> (sin x, cos x)` the fastest exact choice.
+
+    Float64 gets XLA's `sin`/`cos` (exact). Narrower floats get the float32 polynomial
+    (`_sincos_poly`, computed in float32 and cast back) when every `|reach| < SINCOS_LIMIT`,
+    where `reach` bounds every argument `fn` passes to `sincos` (e.g. `|t| · π/2` for slerp);
+    otherwise the whole batch takes XLA's functions, through a `lax.cond` on that one scalar
+    predicate (an elementwise select would evaluate XLA's sin for every element: it measured 3 ms
+    per 1e6, 4x the polynomial). Under `vmap` the cond becomes a select: both run, still exact.
+    """
+    dtype = jnp.result_type(*operands)
+    if not fast_sincos(dtype):
+        return fn(_sincos_xla, *operands)
+
+    def poly(x):
+        s, c = _sincos_poly(x.astype(jnp.float32))
+        return s.astype(x.dtype), c.astype(x.dtype)
+
+    far = jnp.any(jnp.abs(reach) >= SINCOS_LIMIT)
+    return lax.cond(far, lambda *a: fn(_sincos_xla, *a), lambda *a: fn(poly, *a), *operands)
+
+
 def _horner(s, coefficients):
     out = jnp.full_like(s, coefficients[-1])
     for c in coefficients[-2::-1]:
@@ -79,10 +151,15 @@ def sinc_cos_sq(s):
     small = s < series_threshold(s.dtype)
     s_closed = jnp.where(small, jnp.ones_like(s), s)
     s_series = jnp.where(small, s, jnp.zeros_like(s))
-    x = jnp.sqrt(s_closed)
-    sinc = jnp.where(small, _horner(s_series, _SINC), jnp.sin(x) / x)
-    cos = jnp.where(small, _horner(s_series, _COS), jnp.cos(x))
-    return sinc, cos
+
+    def closed(sincos, s_closed):
+        x = jnp.sqrt(s_closed)
+        sin, cos = sincos(x)
+        return sin / x, cos
+
+    # float32: the polynomial sine/cosine unless some sqrt(s) reaches SINCOS_LIMIT (compared as s)
+    sinc, cos = with_sincos(closed, s_closed * (1 / SINCOS_LIMIT), s_closed)
+    return jnp.where(small, _horner(s_series, _SINC), sinc), jnp.where(small, _horner(s_series, _COS), cos)
 
 
 def sinc_series(s):

@@ -30,37 +30,48 @@ from jaxtyping import ArrayLike
 from . import _components as C
 from ._algebra import Quat, difference, multiply
 from ._explog import power
-from ._safe import atan2_nonneg, atan_ratio_series, series_threshold, sinc_series
+from ._safe import atan2_nonneg, atan_ratio_series, series_threshold, sinc_series, with_sincos
 from ._shapes import prepare
 
 
-def _slerp_weights(d2, s2, t):
-    """`sin((1 − t) ω)/sin ω` and `sin(t ω)/sin ω` from `d2 = ‖q0 − q1'‖²`, `s2 = ‖q0 + q1'‖²`.
+def _slerp_weights(signed_r2, t):
+    """`sin((1 − t) ω)/sin ω` and `± sin(t ω)/sin ω` from `signed_r2 = ± ‖q0 − q1'‖² / ‖q0 + q1'‖²`.
 
+    The sign of `signed_r2` (its sign bit: −0 is negative) is the shortest-arc flip of q1; it is
+    returned on the second weight, so the output fusion reads the raw q1 (`q1' = ± q1`).
     With `r = tan(ω/2) = ‖q0 − q1'‖ / ‖q0 + q1'‖ ∈ [0, 1]` every quantity is a function of `r`:
-    `ω = 2 atan r`, `sin ω = 2r/(1 + r²)`, `cos ω = (1 − r²)/(1 + r²)`, so the two branches
-    below are the same analytic function of the inputs (also off the unit sphere, which keeps
-    finite-difference checks honest).  Small branch (all sinc arguments below the threshold):
-    `ω² = 4 r² (atan(r)/r)²` and `(1 − t) sinc((1 − t) ω)/sinc ω` by Taylor polynomials.
-    Otherwise `k1 = sin(t ω)/sin ω` and `k0 = cos(t ω) − cos ω · k1` (one sin, one cos, one atan:
-    XLA:CPU's transcendental functions dominate the cost).
+    `ω = 2 atan r`, `sin ω = 2r/(1 + r²)`, so the two branches below are the same analytic
+    function of the inputs (also off the unit sphere, which keeps finite-difference checks
+    honest).  Small branch (all sinc arguments below the threshold): `ω² = 4 r² (atan(r)/r)²` and
+    `(1 − t) sinc((1 − t) ω)/sinc ω` by Taylor polynomials.  Otherwise `sin(v ω) (1 + r²)/(2r)`
+    for v = 1 − t and v = t: float32 takes `_safe`'s polynomial sine (XLA:CPU's sin is a scalar
+    libm call, 6-7 ms per 1e6) while `(|t| + 1) π/2` stays below its reduction limit.
+    Each weight ends in a real divide and only `(signed_r2, t)` enter: XLA:CPU then materialises
+    the two weights once instead of recomputing this chain inside every output component's fusion
+    (FINDINGS: 11x -> 2.2x the floor).
     """
-    u = 1.0 - t
-    r2 = d2 / s2
-    k = atan_ratio_series(jnp.minimum(r2, 1.0))
-    omega2 = 4.0 * r2 * k * k
-    small = omega2 * jnp.maximum(1.0, jnp.maximum(t * t, u * u)) < series_threshold(d2.dtype)
-    o2 = jnp.where(small, omega2, jnp.zeros_like(omega2))
-    denominator = sinc_series(o2)
-    k0_series = u * sinc_series(u * u * o2) / denominator
-    k1_series = t * sinc_series(t * t * o2) / denominator
-    r2c = jnp.where(small, jnp.ones_like(r2), r2)
-    r = jnp.sqrt(r2c)
-    omega = 2.0 * atan2_nonneg(r, jnp.ones_like(r))
-    sin_omega, cos_omega = 2.0 * r / (1.0 + r2c), (1.0 - r2c) / (1.0 + r2c)
-    k1 = jnp.sin(t * omega) / sin_omega
-    k0 = jnp.cos(t * omega) - cos_omega * k1
-    return jnp.where(small, k0_series, k0), jnp.where(small, k1_series, k1)
+
+    def weights(sincos, signed_r2, t):
+        flip = jnp.where(jnp.signbit(signed_r2), -1.0, 1.0).astype(t.dtype)
+        r2 = flip * signed_r2
+        u = 1.0 - t
+        k = atan_ratio_series(jnp.minimum(r2, 1.0))
+        omega2 = 4.0 * r2 * k * k
+        small = omega2 * jnp.maximum(1.0, jnp.maximum(t * t, u * u)) < series_threshold(r2.dtype)
+        o2 = jnp.where(small, omega2, jnp.zeros_like(omega2))
+        r2c = jnp.where(small, jnp.ones_like(r2), r2)
+        r = jnp.sqrt(r2c)
+        omega = 2.0 * atan2_nonneg(r, jnp.ones_like(r))
+        out = []
+        for v, sign in ((u, 1.0), (t, flip)):
+            series = sign * v * sinc_series(v * v * o2) / sinc_series(o2)
+            closed = sign * sincos(v * omega)[0] * (1.0 + r2c) / (2.0 * r)
+            out.append(jnp.where(small, series, closed))
+        # one (2, ...) output: XLA:CPU fuses both weights into one loop, where two outputs made it
+        # materialise every divide and sqrt the two share (5 more arrays written and re-read)
+        return jnp.stack(out)
+
+    return with_sincos(weights, (jnp.abs(t) + 1.0) * 1.6, signed_r2, t)  # |v ω| <= (|t| + 1) π/2
 
 
 def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometric") -> Quat:
@@ -98,17 +109,17 @@ def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometri
     if method != "geometric":
         raise ValueError(f"jaxquat.slerp: method must be 'geometric' or 'algebraic', got {method!r}.")
     c0, c1 = C.unstack(q0), C.unstack(q1)
-    flip = jnp.where(sum(a * b for a, b in zip(c0, c1)) < 0, -1.0, 1.0)
-    c1 = tuple(flip.astype(q0.dtype) * c for c in c1)
-    d2 = C.sumsq(*(a - b for a, b in zip(c0, c1)))
-    s2 = C.sumsq(*(a + b for a, b in zip(c0, c1)))
+    flip = jnp.where(sum(a * b for a, b in zip(c0, c1)) < 0, -1.0, 1.0).astype(q0.dtype)
+    d2 = C.sumsq(*(a - flip * b for a, b in zip(c0, c1)))
+    s2 = C.sumsq(*(a + flip * b for a, b in zip(c0, c1)))
     # A zero endpoint leaves d2 = s2 (ω = π/2) and a finite, wrong result: NaN instead (NaN
     # endpoints are NaN through d2 already). The NaN goes into d2, before the weights, which it
     # turns into NaN both: a select on k0 made XLA:CPU recompute the weight chain per output
     # component (slerp 1.6-1.9x main's time; this costs ~3 %).
     nonzero = [functools.reduce(jnp.logical_or, [x != 0 for x in c]) for c in (c0, c1)]
     d2 = jnp.where(nonzero[0] & nonzero[1], d2, jnp.nan)
-    k0, k1 = _slerp_weights(d2, s2, t)
+    # one fusion reads the inputs and ends in this divide; the flip rides on the sign (−0 included)
+    k0, k1 = _slerp_weights(flip * (d2 / s2), t)
     return C.stack(*(k0 * a + k1 * b for a, b in zip(c0, c1)))
 
 

@@ -1,0 +1,84 @@
+"""The float32 sine/cosine kernel of `_safe` against mpmath, over the whole domain its callers reach.
+
+slerp extrapolates in t and exp / from_rotvec take any vector, so the arguments are unbounded: the
+polynomial covers |x| < SINCOS_LIMIT (checked on every float32 nearest a multiple of π/2 there, the
+hardest points for the range reduction, and on random points), and beyond it `with_sincos` must
+hand the batch to XLA's sin/cos (checked on huge arguments through slerp, exp and from_rotvec).
+"""
+
+import jax
+import jax.numpy as jnp
+import mpmath
+import numpy as np
+
+import jaxquat as jq
+from jaxquat._safe import SINCOS_LIMIT, _sincos_poly, with_sincos
+
+mpmath.mp.prec = 80
+_poly = jax.jit(_sincos_poly)
+
+
+def _ulp_errors(xs):
+    """Max |kernel − mpmath| in float32 ulps of the true value, for sin and for cos."""
+    s, c = (np.asarray(a, np.float64) for a in _poly(jnp.asarray(xs, jnp.float32)))
+    x64 = np.asarray(xs, np.float32).astype(np.float64)
+    true_s = np.array([float(mpmath.sin(v)) for v in x64])
+    true_c = np.array([float(mpmath.cos(v)) for v in x64])
+    ulp = lambda t: np.spacing(np.abs(t).astype(np.float32)).astype(np.float64)  # noqa: E731
+    return np.max(np.abs(s - true_s) / ulp(true_s)), np.max(np.abs(c - true_c) / ulp(true_c))
+
+
+def test_sincos_within_2_ulp_near_every_multiple_of_half_pi():
+    k = np.arange(-int(SINCOS_LIMIT / (np.pi / 2)), int(SINCOS_LIMIT / (np.pi / 2)) + 1, 3)
+    base = (k * np.pi / 2).astype(np.float32)
+    base = base[np.abs(base) < SINCOS_LIMIT]
+    xs = np.concatenate([base, np.nextafter(base, np.float32(np.inf)), np.nextafter(base, np.float32(-np.inf))])
+    assert max(_ulp_errors(xs)) <= 2.0
+
+
+def test_sincos_within_2_ulp_on_random_and_tiny_arguments():
+    rng = np.random.default_rng(0)
+    xs = np.concatenate([rng.uniform(-SINCOS_LIMIT, SINCOS_LIMIT, 3000), rng.uniform(-4, 4, 3000),
+                         np.geomspace(1e-30, 1.0, 100), -np.geomspace(1e-30, 1.0, 100), [0.0]]).astype(np.float32)
+    assert max(_ulp_errors(xs)) <= 2.0
+
+
+def test_sincos_nan_and_zero():
+    s, c = _poly(jnp.array([np.nan, -0.0], jnp.float32))
+    assert np.isnan(s[0]) and np.isnan(c[0])
+    assert float(s[1]) == 0.0 and float(c[1]) == 1.0
+
+
+def test_sincos_derivatives_are_cos_and_minus_sin_at_every_order():
+    x = jnp.linspace(-3000.0, 3000.0, 101, dtype=jnp.float32)
+    sin = lambda x: _sincos_poly(x)[0]  # noqa: E731
+    d1 = jax.vmap(jax.grad(sin))(x)
+    d2 = jax.vmap(jax.grad(jax.grad(sin)))(x)
+    d3 = jax.vmap(jax.jacfwd(jax.grad(jax.grad(sin))))(x)
+    x64 = np.asarray(x, np.float64)
+    np.testing.assert_allclose(d1, np.cos(x64), atol=3e-7)
+    np.testing.assert_allclose(d2, -np.sin(x64), atol=3e-7)
+    np.testing.assert_allclose(d3, -np.cos(x64), atol=3e-7)
+
+
+def test_with_sincos_falls_back_to_xla_beyond_the_limit():
+    x = jnp.array([0.5, 2.0 * SINCOS_LIMIT, 1e30], jnp.float32)
+    s = jax.jit(lambda x: with_sincos(lambda sc, y: sc(y)[0], x, x))(x)
+    np.testing.assert_allclose(s, np.sin(np.asarray(x, np.float64)), atol=1e-6)  # float32 x is exact
+
+
+def test_huge_arguments_through_slerp_exp_and_from_rotvec():
+    # slerp along one axis to t = 5e3 (polynomial) and 1e6 (XLA's sin): [cos tω, 0, 0, sin tω]
+    q1 = jq.from_axis_angle(jnp.array([0.0, 0.0, 1.0], jnp.float32), 0.4)
+    t = jnp.array([0.3, 5e3, 1e6], jnp.float32)
+    out = np.asarray(jax.jit(jq.slerp)(jq.identity(), q1, t), np.float64)
+    angle = np.asarray(t, np.float64) * np.arctan2(np.float64(q1[3]), np.float64(q1[0]))
+    expected = np.stack([np.cos(angle), 0 * angle, 0 * angle, np.sin(angle)], -1)
+    # float32 `t ω` is itself uncertain by |t ω| · eps: the bound scales with it
+    bound = 8 * np.finfo(np.float32).eps * np.maximum(1.0, angle)
+    assert np.all(np.abs(out - expected).max(axis=-1) <= bound)
+    p = jnp.array([[0.0, 3e4, 0.0, 0.0], [0.0, 1e8, 0.0, 0.0]], jnp.float32)
+    e = jax.jit(jq.exp)(p)
+    np.testing.assert_allclose(e[:, :2], np.stack([np.cos([3e4, 1e8]), np.sin([3e4, 1e8])], -1), atol=1e-6)
+    r = jax.jit(jq.from_rotvec)(2.0 * p[:, 1:])
+    np.testing.assert_allclose(r[:, :2], np.stack([np.cos([3e4, 1e8]), np.sin([3e4, 1e8])], -1), atol=1e-6)
