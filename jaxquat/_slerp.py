@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
@@ -34,7 +35,7 @@ from ._safe import atan2_nonneg, atan_ratio_series, series_threshold, sinc_serie
 from ._shapes import prepare
 
 
-def _slerp_weights(signed_r2, t):
+def _weights_closed(sincos, signed_r2, t):
     """`sin((1 − t) ω)/sin ω` and `± sin(t ω)/sin ω` from `signed_r2 = ± ‖q0 − q1'‖² / ‖q0 + q1'‖²`.
 
     The sign of `signed_r2` (its sign bit: −0 is negative) is the shortest-arc flip of q1; it is
@@ -50,28 +51,96 @@ def _slerp_weights(signed_r2, t):
     the two weights once instead of recomputing this chain inside every output component's fusion
     (FINDINGS: 11x -> 2.2x the floor).
     """
+    flip = jnp.where(jnp.signbit(signed_r2), -1.0, 1.0).astype(t.dtype)
+    r2 = flip * signed_r2
+    u = 1.0 - t
+    k = atan_ratio_series(jnp.minimum(r2, 1.0))
+    omega2 = 4.0 * r2 * k * k
+    small = omega2 * jnp.maximum(1.0, jnp.maximum(t * t, u * u)) < series_threshold(r2.dtype)
+    o2 = jnp.where(small, omega2, jnp.zeros_like(omega2))
+    r2c = jnp.where(small, jnp.ones_like(r2), r2)
+    r = jnp.sqrt(r2c)
+    omega = 2.0 * atan2_nonneg(r, jnp.ones_like(r))
+    out = []
+    for v, sign in ((u, 1.0), (t, flip)):
+        series = sign * v * sinc_series(v * v * o2) / sinc_series(o2)
+        closed = sign * sincos(v * omega)[0] * (1.0 + r2c) / (2.0 * r)
+        out.append(jnp.where(small, series, closed))
+    # one (2, ...) output: XLA:CPU fuses both weights into one loop, where two outputs made it
+    # materialise every divide and sqrt the two share (5 more arrays written and re-read)
+    return jnp.stack(out)
 
-    def weights(sincos, signed_r2, t):
-        flip = jnp.where(jnp.signbit(signed_r2), -1.0, 1.0).astype(t.dtype)
-        r2 = flip * signed_r2
-        u = 1.0 - t
-        k = atan_ratio_series(jnp.minimum(r2, 1.0))
-        omega2 = 4.0 * r2 * k * k
-        small = omega2 * jnp.maximum(1.0, jnp.maximum(t * t, u * u)) < series_threshold(r2.dtype)
-        o2 = jnp.where(small, omega2, jnp.zeros_like(omega2))
-        r2c = jnp.where(small, jnp.ones_like(r2), r2)
-        r = jnp.sqrt(r2c)
-        omega = 2.0 * atan2_nonneg(r, jnp.ones_like(r))
-        out = []
-        for v, sign in ((u, 1.0), (t, flip)):
-            series = sign * v * sinc_series(v * v * o2) / sinc_series(o2)
-            closed = sign * sincos(v * omega)[0] * (1.0 + r2c) / (2.0 * r)
-            out.append(jnp.where(small, series, closed))
-        # one (2, ...) output: XLA:CPU fuses both weights into one loop, where two outputs made it
-        # materialise every divide and sqrt the two share (5 more arrays written and re-read)
-        return jnp.stack(out)
 
-    return with_sincos(weights, (jnp.abs(t) + 1.0) * 1.6, signed_r2, t)  # |v ω| <= (|t| + 1) π/2
+def _reach(t):
+    return (jnp.abs(t) + 1.0) * 1.6  # bounds |v ω| <= (|t| + 1) π/2 for with_sincos
+
+
+@jax.custom_jvp
+def _slerp_weights(signed_r2, t):
+    """`(k0, ± k1)` stacked, `(2, ...)`: `_weights_closed` on the fastest exact sine."""
+    return with_sincos(_weights_closed, _reach(t), signed_r2, t)
+
+
+@_slerp_weights.defjvp
+def _slerp_weights_jvp(primals, tangents):
+    """Tangent `∂W/∂r2 · d r2 + ∂W/∂t · dt`, linear and elementwise in the tangents.
+
+    The four partial derivatives come out of the same staged loop as the weights (a `(6, ...)`
+    stack, by forward-mode autodiff of `_weights_closed`, so they are exact at every order of the
+    series and closed branches), and the transpose of this rule is two multiply-adds per row:
+    autodiff's own reverse pass through the weight chain (and its `lax.cond`) ran the gradient at
+    ~20x the forward.  The rule is differentiable again (Hessians, jacfwd of jacrev).
+    """
+    signed_r2, t = primals
+    d_r2, d_t = tangents
+
+    def with_partials(sincos, signed_r2, t):
+        signed_r2, t = jnp.broadcast_arrays(signed_r2, t)
+        f = functools.partial(_weights_closed, sincos)
+        one, zero = jnp.ones_like(t), jnp.zeros_like(t)
+        w, dw_dr2 = jax.jvp(f, (signed_r2, t), (one, zero))
+        dw_dt = jax.jvp(f, (signed_r2, t), (zero, one))[1]
+        return jnp.concatenate([w, dw_dr2, dw_dt])
+
+    out = with_sincos(with_partials, _reach(t), signed_r2, t)
+    return out[:2], out[2:4] * d_r2 + out[4:] * d_t
+
+
+def _r2_parts(c0, c1):
+    """Flip, `q0 ∓ q1` and `q0 ± q1` components, `r2 = ‖q0 − q1'‖² / ‖q0 + q1'‖²` and `‖q0 + q1'‖²`."""
+    flip = jnp.where(sum(a * b for a, b in zip(c0, c1)) < 0, -1.0, 1.0).astype(c0[0].dtype)
+    d = tuple(a - flip * b for a, b in zip(c0, c1))
+    s = tuple(a + flip * b for a, b in zip(c0, c1))
+    # A zero endpoint leaves d2 = s2 (ω = π/2) and a finite, wrong result: NaN instead (NaN
+    # endpoints are NaN through d2 already). The NaN goes into d2, before the weights, which it
+    # turns into NaN both: a select on k0 made XLA:CPU recompute the weight chain per output
+    # component (slerp 1.6-1.9x main's time; this costs ~3 %).
+    nonzero = [functools.reduce(jnp.logical_or, [x != 0 for x in c]) for c in (c0, c1)]
+    s2 = C.sumsq(*s)
+    r2 = jnp.where(nonzero[0] & nonzero[1], C.sumsq(*d), jnp.nan) / s2
+    return flip, d, s, r2, s2
+
+
+@jax.custom_jvp
+def _signed_r2(c0, c1):
+    """`± r2`, the sign that of the shortest-arc flip: one fusion reads q0, q1 and ends in the divide."""
+    flip, _, _, r2, _ = _r2_parts(c0, c1)
+    return flip * r2
+
+
+@_signed_r2.defjvp
+def _signed_r2_jvp(primals, tangents):
+    """`d r2 = (2/s2) (⟨d − r2 s, dq0⟩ − flip ⟨d + r2 s, dq1⟩)`, `d = q0 − q1'`, `s = q0 + q1'`.
+
+    Written out so that its transpose is one per-row scalar times per-row vectors rebuilt from
+    q0 and q1; autodiff of `_r2_parts` materialised all eight `q0 ∓ q1'` components for reverse mode.
+    """
+    (c0, c1), (dc0, dc1) = primals, tangents
+    flip, d, s, r2, s2 = _r2_parts(c0, c1)
+    scale = flip * 2.0 / s2
+    dot0 = sum((di - r2 * si) * t for di, si, t in zip(d, s, dc0))
+    dot1 = sum((di + r2 * si) * t for di, si, t in zip(d, s, dc1))
+    return flip * r2, scale * (dot0 - flip * dot1)
 
 
 def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometric") -> Quat:
@@ -109,17 +178,7 @@ def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometri
     if method != "geometric":
         raise ValueError(f"jaxquat.slerp: method must be 'geometric' or 'algebraic', got {method!r}.")
     c0, c1 = C.unstack(q0), C.unstack(q1)
-    flip = jnp.where(sum(a * b for a, b in zip(c0, c1)) < 0, -1.0, 1.0).astype(q0.dtype)
-    d2 = C.sumsq(*(a - flip * b for a, b in zip(c0, c1)))
-    s2 = C.sumsq(*(a + flip * b for a, b in zip(c0, c1)))
-    # A zero endpoint leaves d2 = s2 (ω = π/2) and a finite, wrong result: NaN instead (NaN
-    # endpoints are NaN through d2 already). The NaN goes into d2, before the weights, which it
-    # turns into NaN both: a select on k0 made XLA:CPU recompute the weight chain per output
-    # component (slerp 1.6-1.9x main's time; this costs ~3 %).
-    nonzero = [functools.reduce(jnp.logical_or, [x != 0 for x in c]) for c in (c0, c1)]
-    d2 = jnp.where(nonzero[0] & nonzero[1], d2, jnp.nan)
-    # one fusion reads the inputs and ends in this divide; the flip rides on the sign (−0 included)
-    k0, k1 = _slerp_weights(flip * (d2 / s2), t)
+    k0, k1 = _slerp_weights(_signed_r2(c0, c1), t)
     return C.stack(*(k0 * a + k1 * b for a, b in zip(c0, c1)))
 
 
