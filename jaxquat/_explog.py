@@ -13,7 +13,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat
-from ._safe import atan_ratio, rescale, sinc_cos_sq
+from ._safe import atan_ratio, rescale, scaled_sinc_cos
 from ._shapes import prepare, quats
 
 
@@ -34,10 +34,8 @@ def exp(p: ArrayLike) -> Quat:
     """
     p = quats("exp", p=p)
     a, *v = C.unstack(p)
-    sinc, cos = sinc_cos_sq(C.sumsq(*v))
-    scale = jnp.exp(a)
-    k = scale * sinc
-    return C.stack(scale * cos, *(k * c for c in v))
+    cos, sinc = scaled_sinc_cos(True, C.sumsq(*v), a)  # e^a cos‖v‖, e^a sinc‖v‖
+    return C.stack(cos, *(sinc * c for c in v))
 
 
 def log(q: ArrayLike) -> Quat:

@@ -7,7 +7,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat, Vec3
-from ._safe import atan_ratio, rescale, sinc_cos_sq
+from ._safe import atan_ratio, rescale, scaled_sinc_cos
 from ._shapes import prepare, quats
 
 
@@ -24,7 +24,8 @@ def from_rotvec(r: ArrayLike) -> Quat:
     """
     r = prepare("from_rotvec", r=(r, 3))
     half = tuple(0.5 * c for c in C.unstack(r))
-    k, cos = sinc_cos_sq(C.sumsq(*half))
+    s = C.sumsq(*half)
+    cos, k = scaled_sinc_cos(False, s, s)  # (cos, sinc) of ‖r‖/2 (the second s is unused)
     return C.stack(cos, *(k * c for c in half))
 
 

@@ -102,8 +102,15 @@ def _sincos_poly_jvp(primals, tangents):
     return (s, c), (c * dx, -s * dx)
 
 
-def _sincos_xla(x):
+def sincos_xla(x):
+    """XLA's `(sin x, cos x)` (exact at any |x|; a scalar libm call per element on CPU)."""
     return jnp.sin(x), jnp.cos(x)
+
+
+def sincos_poly(x):
+    """`_sincos_poly` in float32 for a float32-or-narrower `x`, cast back; |x| < SINCOS_LIMIT."""
+    s, c = _sincos_poly(x.astype(jnp.float32))
+    return s.astype(x.dtype), c.astype(x.dtype)
 
 
 def fast_sincos(dtype) -> bool:
@@ -120,17 +127,14 @@ def with_sincos(fn, reach, *operands):
     otherwise the whole batch takes XLA's functions, through a `lax.cond` on that one scalar
     predicate (an elementwise select would evaluate XLA's sin for every element: it measured 3 ms
     per 1e6, 4x the polynomial). Under `vmap` the cond becomes a select: both run, still exact.
+    The cond materialises its operands and results: pass the kernel's raw inputs and wrap the
+    whole kernel, so that the polynomial branch stays one fused loop.
     """
     dtype = jnp.result_type(*operands)
     if not fast_sincos(dtype):
-        return fn(_sincos_xla, *operands)
-
-    def poly(x):
-        s, c = _sincos_poly(x.astype(jnp.float32))
-        return s.astype(x.dtype), c.astype(x.dtype)
-
+        return fn(sincos_xla, *operands)
     far = jnp.any(jnp.abs(reach) >= SINCOS_LIMIT)
-    return lax.cond(far, lambda *a: fn(_sincos_xla, *a), lambda *a: fn(poly, *a), *operands)
+    return lax.cond(far, lambda *a: fn(sincos_xla, *a), lambda *a: fn(sincos_poly, *a), *operands)
 
 
 def _horner(s, coefficients):
@@ -146,20 +150,60 @@ _COS = (1.0, -1.0 / 2, 1.0 / 24, -1.0 / 720)  # cos(x)
 _ATAN = (1.0, -1.0 / 3, 1.0 / 5, -1.0 / 7)  # atan(x) / x
 
 
-def sinc_cos_sq(s):
-    """`(sin(x)/x, cos(x))` as smooth functions of `s = x**2`, sharing one branch decision."""
+def sinc_cos_sq(s, sincos=None):
+    """`(sin(x)/x, cos(x))` as smooth functions of `s = x**2`, sharing one branch decision.
+
+    `sincos` is the sine/cosine pair to use (as handed out by `with_sincos`); by default this call
+    picks one itself. Callers that can wrap their whole kernel in `with_sincos` should (exp does):
+    the `lax.cond` here materialises its operand and both results.
+    """
+    if sincos is None:
+        return with_sincos(lambda sincos, s: sinc_cos_sq(s, sincos), s * (1 / SINCOS_LIMIT), s)
     small = s < series_threshold(s.dtype)
     s_closed = jnp.where(small, jnp.ones_like(s), s)
     s_series = jnp.where(small, s, jnp.zeros_like(s))
+    x = jnp.sqrt(s_closed)
+    sin, cos = sincos(x)
+    return jnp.where(small, _horner(s_series, _SINC), sin / x), jnp.where(small, _horner(s_series, _COS), cos)
 
-    def closed(sincos, s_closed):
-        x = jnp.sqrt(s_closed)
-        sin, cos = sincos(x)
-        return sin / x, cos
 
-    # float32: the polynomial sine/cosine unless some sqrt(s) reaches SINCOS_LIMIT (compared as s)
-    sinc, cos = with_sincos(closed, s_closed * (1 / SINCOS_LIMIT), s_closed)
-    return jnp.where(small, _horner(s_series, _SINC), sinc), jnp.where(small, _horner(s_series, _COS), cos)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def scaled_sinc_cos(scaled, s, a):
+    """`(e^a cos x, e^a sin(x)/x)`, with `x = sqrt(s)`; without `e^a` if not `scaled`.
+
+    The per-row factors of `exp` (`[e^a cos‖v‖, e^a sinc‖v‖ v]`) and `from_rotvec`, on the fastest
+    exact sine (`with_sincos`, one cond whose operands are just `s` and `a`), smooth in `s` at 0
+    (`sinc_cos_sq`). Handing the kernel's per-row factors out of the cond, not its `(..., 4)`
+    output, keeps the output in the row layout (a stacked output came back column-major and
+    cost a copy), and the derivative rule below keeps autodiff out of the cond.
+    """
+    out = with_sincos(functools.partial(_scaled_sinc_cos, scaled), s * (1 / SINCOS_LIMIT), s, a)
+    return out[0], out[1]
+
+
+def _scaled_sinc_cos(scaled, sincos, s, a):
+    sinc, cos = sinc_cos_sq(s, sincos)
+    out = jnp.stack([cos, sinc])
+    return jnp.exp(a) * out if scaled else out
+
+
+@scaled_sinc_cos.defjvp
+def _scaled_sinc_cos_jvp(scaled, primals, tangents):
+    # ∂/∂a is the factor itself; ∂/∂s comes out of the same cond by forward-mode autodiff of
+    # the smooth kernel (series below the switch), so the rule is exact and differentiable again
+    (s, a), (ds, da) = primals, tangents
+
+    def with_partial(sincos, s, a):
+        f = lambda s: _scaled_sinc_cos(scaled, sincos, s, a)  # noqa: E731
+        out, d_out = jax.jvp(f, (s,), (jnp.ones_like(s),))
+        return jnp.concatenate([out, d_out])
+
+    # a tuple, not a stack, and per-row products: their transpose is elementwise (a stacked tangent
+    # transposed into pads and a reduction over the stacked axis, two more (2, ...) arrays)
+    cos, sinc, d_cos, d_sinc = (x[0] for x in jnp.split(with_sincos(with_partial, s * (1 / SINCOS_LIMIT), s, a), 4))
+    if scaled:
+        return (cos, sinc), (d_cos * ds + cos * da, d_sinc * ds + sinc * da)
+    return (cos, sinc), (d_cos * ds, d_sinc * ds)
 
 
 def sinc_series(s):

@@ -26,12 +26,23 @@ import functools
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat, difference, multiply
 from ._explog import power
-from ._safe import atan2_nonneg, atan_ratio_series, series_threshold, sinc_series, with_sincos
+from ._safe import (
+    SINCOS_LIMIT,
+    _horner,
+    atan2_nonneg,
+    atan_ratio_series,
+    fast_sincos,
+    series_threshold,
+    sinc_series,
+    sincos_poly,
+    sincos_xla,
+)
 from ._shapes import prepare
 
 
@@ -71,14 +82,57 @@ def _weights_closed(sincos, signed_r2, t):
     return jnp.stack(out)
 
 
+# atan(r)/r = 1 + r² H(2r² − 1) on r² ∈ [0, 1]: a Chebyshev fit (degree 10) of H, within 1.2
+# float32 ulp of mpmath over the whole range (the Taylor series converges too slowly near r = 1)
+_ATAN_RATIO_H = (-0.25916048884391785, 0.05540741607546806, -0.013703713193535805, 0.0036419215612113476,
+                 -0.0010107739362865686, 0.00028918380849063396, -8.444878039881587e-05, 2.4245116946985945e-05,
+                 -7.213642675196752e-06, 2.9818902476108633e-06, -9.38029245389771e-07)
+# sin(x)/x in y = x², Taylor to y⁶: truncation 4e-10 at x = π/2
+_SINC_Y = (1.0, -1.0 / 6, 1.0 / 120, -1.0 / 5040, 1.0 / 362880, -1.0 / 39916800, 1.0 / 6227020800)
+
+
+def _weights_interpolating(signed_r2, t):
+    """The weights for `0 <= t <= 1` (float32): polynomials in `r²` and `t` only, no branch.
+
+    `k_v = sin(v ω)/sin ω = v (1 + r²) F sinc(v ω)` with `F = atan(r)/r`, `ω = 2 r F`, so
+    `(v ω)² = 4 v² r² F²` and, for `|v| <= 1`, `v ω <= π/2`: every factor is a polynomial in `r²`,
+    with no square root, no divide, no range reduction and no series switch; its derivatives
+    of every order are those of the polynomials, exact at ω = 0 (a third of the general path's
+    cost: the interpolating case is the common one).
+    """
+    flip = jnp.where(jnp.signbit(signed_r2), -1.0, 1.0).astype(t.dtype)
+    r2 = flip * signed_r2
+    f = 1.0 + r2 * _horner(2.0 * r2 - 1.0, _ATAN_RATIO_H)
+    common = (1.0 + r2) * f
+    y = 4.0 * r2 * f * f
+    return jnp.stack([sign * v * common * _horner(v * v * y, _SINC_Y) for v, sign in ((1.0 - t, 1.0), (t, flip))])
+
+
 def _reach(t):
-    return (jnp.abs(t) + 1.0) * 1.6  # bounds |v ω| <= (|t| + 1) π/2 for with_sincos
+    return (jnp.abs(t) + 1.0) * 1.6  # bounds |v ω| <= (|t| + 1) π/2 for the sine kernel
+
+
+def _dispatch(fn, signed_r2, t):
+    """`fn(weights, signed_r2, t)` with `weights(signed_r2, t)` the fastest exact path for this batch.
+
+    Float64: `_weights_closed` on XLA's sine. Float32: one `lax.switch` on a single reduction
+    over t picks the polynomial `_weights_interpolating` when every t is in [0, 1], the closed
+    form on `_safe`'s polynomial sine while `(|t| + 1) π/2 < SINCOS_LIMIT`, else on XLA's sine
+    (NaN t lands there too). Under `vmap` the switch becomes a select: all run, still exact.
+    """
+    if not fast_sincos(t.dtype):
+        return fn(functools.partial(_weights_closed, sincos_xla), signed_r2, t)
+    code = jnp.max(jnp.where((t >= 0) & (t <= 1), 0, jnp.where(_reach(t) < SINCOS_LIMIT, 1, 2)))
+    paths = (_weights_interpolating, functools.partial(_weights_closed, sincos_poly),
+             functools.partial(_weights_closed, sincos_xla))
+    return lax.switch(code, [functools.partial(fn, w) for w in paths], signed_r2, t)
 
 
 @jax.custom_jvp
 def _slerp_weights(signed_r2, t):
-    """`(k0, ± k1)` stacked, `(2, ...)`: `_weights_closed` on the fastest exact sine."""
-    return with_sincos(_weights_closed, _reach(t), signed_r2, t)
+    """`(k0, ± k1)` on the fastest exact path (`_dispatch`)."""
+    w = _dispatch(lambda weights, signed_r2, t: weights(signed_r2, t), signed_r2, t)
+    return w[0], w[1]
 
 
 @_slerp_weights.defjvp
@@ -86,7 +140,7 @@ def _slerp_weights_jvp(primals, tangents):
     """Tangent `∂W/∂r2 · d r2 + ∂W/∂t · dt`, linear and elementwise in the tangents.
 
     The four partial derivatives come out of the same staged loop as the weights (a `(6, ...)`
-    stack, by forward-mode autodiff of `_weights_closed`, so they are exact at every order of the
+    stack, by forward-mode autodiff of the chosen path, so they are exact at every order of the
     series and closed branches), and the transpose of this rule is two multiply-adds per row:
     autodiff's own reverse pass through the weight chain (and its `lax.cond`) ran the gradient at
     ~20x the forward.  The rule is differentiable again (Hessians, jacfwd of jacrev).
@@ -94,16 +148,17 @@ def _slerp_weights_jvp(primals, tangents):
     signed_r2, t = primals
     d_r2, d_t = tangents
 
-    def with_partials(sincos, signed_r2, t):
+    def with_partials(weights, signed_r2, t):
         signed_r2, t = jnp.broadcast_arrays(signed_r2, t)
-        f = functools.partial(_weights_closed, sincos)
         one, zero = jnp.ones_like(t), jnp.zeros_like(t)
-        w, dw_dr2 = jax.jvp(f, (signed_r2, t), (one, zero))
-        dw_dt = jax.jvp(f, (signed_r2, t), (zero, one))[1]
+        w, dw_dr2 = jax.jvp(weights, (signed_r2, t), (one, zero))
+        dw_dt = jax.jvp(weights, (signed_r2, t), (zero, one))[1]
         return jnp.concatenate([w, dw_dr2, dw_dt])
 
-    out = with_sincos(with_partials, _reach(t), signed_r2, t)
-    return out[:2], out[2:4] * d_r2 + out[4:] * d_t
+    k0, k1, a0, a1, b0, b1 = (x[0] for x in jnp.split(_dispatch(with_partials, signed_r2, t), 6))
+    # per-row products of a tuple, not a (2, ...) stack: the transpose stays elementwise (a stack
+    # transposed into pads and a reduction over the stacked axis)
+    return (k0, k1), (a0 * d_r2 + b0 * d_t, a1 * d_r2 + b1 * d_t)
 
 
 def _r2_parts(c0, c1):
