@@ -185,17 +185,18 @@ def _signed_r2(c0, c1):
 
 @_signed_r2.defjvp
 def _signed_r2_jvp(primals, tangents):
-    """`d r2 = (2/s2) (⟨d − r2 s, dq0⟩ − flip ⟨d + r2 s, dq1⟩)`, `d = q0 − q1'`, `s = q0 + q1'`.
+    """`d(± r2) = p (⟨q0, dq0⟩ + ⟨q1, dq1⟩) − m (⟨q1, dq0⟩ + ⟨q0, dq1⟩)`, per-row `p`, `m`.
 
-    Written out so that its transpose is one per-row scalar times per-row vectors rebuilt from
-    q0 and q1; autodiff of `_r2_parts` materialised all eight `q0 ∓ q1'` components for reverse mode.
+    From `d r2 = (2/s2) (⟨d − r2 s, dq0⟩ − flip ⟨d + r2 s, dq1⟩)` with `d, s = q0 ∓ q1'`:
+    `p = ± 2 (1 − r2)/s2`, `m = 2 (1 + r2)/s2`. Written on the raw components and two per-row
+    scalars, reverse mode keeps only those two scalars (autodiff, or this rule on `d` and `s`,
+    saved all eight `q0 ∓ q1'` components as residuals), and its transpose is elementwise.
     """
     (c0, c1), (dc0, dc1) = primals, tangents
-    flip, d, s, r2, s2 = _r2_parts(c0, c1)
-    scale = flip * 2.0 / s2
-    dot0 = sum((di - r2 * si) * t for di, si, t in zip(d, s, dc0))
-    dot1 = sum((di + r2 * si) * t for di, si, t in zip(d, s, dc1))
-    return flip * r2, scale * (dot0 - flip * dot1)
+    flip, _, _, r2, s2 = _r2_parts(c0, c1)
+    p, m = flip * 2.0 * (1.0 - r2) / s2, 2.0 * (1.0 + r2) / s2
+    dot = lambda x, y: sum(a * b for a, b in zip(x, y))  # noqa: E731
+    return flip * r2, p * (dot(c0, dc0) + dot(c1, dc1)) - m * (dot(c1, dc0) + dot(c0, dc1))
 
 
 def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometric") -> Quat:
