@@ -13,7 +13,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat
-from ._safe import atan_ratio, rescale, scaled_sinc_cos
+from ._safe import atan_ratio, elementwise_jvp, rescale, scaled_sinc_cos
 from ._shapes import prepare, quats
 
 
@@ -58,16 +58,22 @@ def log(q: ArrayLike) -> Quat:
     w, *v, unscale = rescale(*raw)
     n2 = C.sumsq(*v)
     r2 = w * w + n2
-    k = atan_ratio(n2, w)
+    k = _log_factor(n2, w)
     on_negative_axis = (n2 == 0) & (w < 0)
-    k = jnp.where(on_negative_axis, 0.0, k)
     pi_x = jnp.where(on_negative_axis, jnp.pi, 0.0).astype(q.dtype)
-    k = jnp.where(r2 < jnp.inf, k, jnp.nan)  # inf components: ln‖q‖ = inf, the angular part NaN
     # `k v_s = (k 2^-k) v`: the per-row factor takes the scale, so the output fusion reads the raw
     # components instead of recomputing (or materialising) each scaled one (measured ~2x faster)
     k = k * (1 / unscale)
     out = C.stack(0.5 * jnp.log(r2) + jnp.log(unscale), k * raw[1] + pi_x, k * raw[2], k * raw[3])
     return jnp.where((r2 > 0)[..., None], out, jnp.nan)
+
+
+@elementwise_jvp
+def _log_factor(n2, w):
+    """`atan2(n, w)/n` for the vector part of `log` (0 on the negative real axis, NaN past inf)."""
+    k = atan_ratio(n2, w)
+    k = jnp.where((n2 == 0) & (w < 0), 0.0, k)
+    return jnp.where(w * w + n2 < jnp.inf, k, jnp.nan)  # inf components: ln‖q‖ = inf, the angle NaN
 
 
 def power(q: ArrayLike, t: ArrayLike) -> Quat:

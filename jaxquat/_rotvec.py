@@ -7,7 +7,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat, Vec3
-from ._safe import atan_ratio, rescale, scaled_sinc_cos
+from ._safe import atan_ratio, elementwise_jvp, rescale, scaled_sinc_cos
 from ._shapes import prepare, quats
 
 
@@ -45,7 +45,13 @@ def to_rotvec(q: ArrayLike) -> Vec3:
     q = quats("to_rotvec", q=q)
     w, *v, _ = rescale(*C.unstack(q))
     n2 = C.sumsq(*v)
-    sign = jnp.where(w < 0, -1.0, 1.0).astype(q.dtype)
-    k = 2.0 * sign * atan_ratio(n2, jnp.abs(w))
-    k = jnp.where(C.sumsq(w, *v) > 0, k, jnp.nan)
+    k = _rotvec_factor(n2, w)
     return C.stack(*(k * c for c in v))
+
+
+@elementwise_jvp
+def _rotvec_factor(n2, w):
+    """`2 sign(w) atan2(n, |w|)/n`, NaN for the zero quaternion."""
+    sign = jnp.where(w < 0, -1.0, 1.0).astype(w.dtype)
+    k = 2.0 * sign * atan_ratio(n2, jnp.abs(w))
+    return jnp.where(w * w + n2 > 0, k, jnp.nan)
