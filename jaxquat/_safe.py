@@ -208,8 +208,10 @@ def scaled_sinc_cos(scaled, s, a):
 
 def _scaled_sinc_cos(scaled, sincos, s, a):
     sinc, cos = sinc_cos_sq(s, sincos)
-    out = jnp.stack([cos, sinc])
-    return jnp.exp(a) * out if scaled else out
+    if scaled:
+        scale = jnp.exp(a)
+        cos, sinc = scale * cos, scale * sinc
+    return jnp.stack([cos, sinc])
 
 
 @scaled_sinc_cos.defjvp
