@@ -82,3 +82,27 @@ def test_huge_arguments_through_slerp_exp_and_from_rotvec():
     np.testing.assert_allclose(e[:, :2], np.stack([np.cos([3e4, 1e8]), np.sin([3e4, 1e8])], -1), atol=1e-6)
     r = jax.jit(jq.from_rotvec)(2.0 * p[:, 1:])
     np.testing.assert_allclose(r[:, :2], np.stack([np.cos([3e4, 1e8]), np.sin([3e4, 1e8])], -1), atol=1e-6)
+
+
+def _slerp_errors_in_eps(t):
+    """Max |slerp − mpmath| / eps over a grid of 4D angles ω (q0 = 1, q1 = [cos ω, sin ω, 0, 0])."""
+    omega = np.concatenate([[0.0, 1e-12, 1e-8, 1e-4], np.linspace(0.01, np.pi / 2, 40)])
+    om, tt = (a.ravel() for a in np.meshgrid(omega, t))
+    q1 = np.stack([np.cos(om), np.sin(om), 0 * om, 0 * om], -1).astype(np.float32)
+    out = np.asarray(jax.jit(jq.slerp)(jnp.asarray(np.eye(4, dtype=np.float32)[0]), jnp.asarray(q1),
+                                       jnp.asarray(tt, jnp.float32)), np.float64)
+    err = 0.0
+    for row, (c, s), ti in zip(out, q1[:, :2].astype(np.float64), tt.astype(np.float32).astype(np.float64)):
+        w = mpmath.atan2(s, c) * ti
+        err = max(err, abs(row[0] - float(mpmath.cos(w))), abs(row[1] - float(mpmath.sin(w))), *np.abs(row[2:]))
+    return err / np.finfo(np.float32).eps
+
+
+def test_slerp_interpolating_polynomial_path_against_mpmath():
+    # every t in [0, 1]: the weights are polynomials in r² (no sqrt, atan or sine)
+    assert _slerp_errors_in_eps(np.linspace(0.0, 1.0, 6)) <= 4.0
+
+
+def test_slerp_extrapolating_path_against_mpmath():
+    # some t outside [0, 1]: the closed form on the polynomial sine (same bound)
+    assert _slerp_errors_in_eps(np.array([-1.0, -0.25, 0.4, 1.3, 2.5])) <= 4.0
