@@ -18,6 +18,16 @@ Numerics.  ω is `2 atan2(‖q0 − q1'‖, ‖q0 + q1'‖)`, accurate to the la
 smooth functions of squared quantities (`_safe`), so there is no lerp fallback and no switch on
 `⟨q0, q1⟩ > 1 − 1e-9` (which never fires in float32): values, gradients and Hessians with respect
 to q0, q1 and t are exact as ω → 0, ω = 0 included.
+
+Speed (float32 on XLA:CPU).  The kernel runs as three loops: one reads q0, q1 and ends in the
+divide `± d2/s2` (the shortest-arc sign rides on its sign bit), one computes both weights from
+`(± r2, t)`, one forms `k0 q0 + k1 q1`.  When every t is in [0, 1] the weights are polynomials in
+`r²` (`_weights_interpolating`); otherwise the closed form runs on `_safe`'s polynomial sine, or
+on XLA's beyond its reduction limit (a `lax.switch` on one reduction over t).  Derivatives go
+through `custom_jvp` rules whose tangents are linear and elementwise (partials computed in the
+weights' loop), so reverse mode transposes them into per-row multiply-adds; forward mode,
+`jacfwd` and Hessians keep working (the rules are differentiable again).  Float64 keeps XLA's
+sine and the series/closed branches.
 """
 
 from __future__ import annotations
