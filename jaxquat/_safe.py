@@ -61,6 +61,82 @@ def atan2_nonneg(n, w):
     return jnp.where(w < 0, jnp.pi - folded, folded)
 
 
+# --- float32 sine and cosine --------------------------------------------------------------------
+# XLA:CPU's sin and cos call a scalar libm routine per element (6-7 ms per 1e6 float32, where a
+# fused elementwise pass costs ~0.4): slerp, exp and from_rotvec spent most of their time there.
+# Cody–Waite reduction `r = x − k π/2` with π/2 split into parts of at most 11 significant bits
+# (so `k · part` is exact for |k| < 2^13 in float32 arithmetic, FMA or not) and a last part
+# rounded to float32 (its error, 8e-20 · k, is far below float32 resolution); then Cephes' sinf and
+# cosf minimax polynomials on |r| <= π/4. Measured against mpmath: <= 1.5 ulp on every float32
+# below the limit, including the points nearest the multiples of π/2 (a 3-part split as in
+# Cephes' sinf lost 5.8 ulp there already at |x| ~ 100, and 600 ulp past 1e3).
+# > https://github.com/jeremybarnes/cephes/blob/master/single/sinf.c
+_SINF = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)
+_COSF = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)
+_PIO2_PARTS = (1.5703125, 4.837512969970703125e-4, 7.549533620476723e-08, 2.5633440682570896e-12)
+SINCOS_LIMIT = 12800.0  # |x| below which the float32 reduction is exact (|k| < 2^13)
+
+
+@jax.custom_jvp
+def _sincos_poly(x):
+    """`(sin x, cos x)` for float32 `|x| < SINCOS_LIMIT` (polynomial, vectorises)."""
+    k = jnp.round(x * (2 / jnp.pi))
+    r = x
+    for part in _PIO2_PARTS:
+        r = r - k * part
+    z = r * r
+    sin_r = r + r * z * _horner(z, _SINF)
+    cos_r = 1.0 - 0.5 * z + z * z * _horner(z, _COSF)
+    quadrant = k.astype(jnp.int32) & 3  # sin x = (sin r, cos r, −sin r, −cos r)[quadrant]
+    odd = (quadrant & 1) == 1
+    sin_x, cos_x = jnp.where(odd, cos_r, sin_r), jnp.where(odd, sin_r, cos_r)
+    return jnp.where(quadrant >= 2, -sin_x, sin_x), jnp.where((quadrant == 1) | (quadrant == 2), -cos_x, cos_x)
+
+
+@_sincos_poly.defjvp
+def _sincos_poly_jvp(primals, tangents):
+    # the polynomial's own derivative is only a few ulp off cos; this rule is exact to the kernel's
+    # accuracy at every order (it calls the kernel again) and costs two multiplies
+    (x,), (dx,) = primals, tangents
+    s, c = _sincos_poly(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def sincos_xla(x):
+    """XLA's `(sin x, cos x)` (exact at any |x|; a scalar libm call per element on CPU)."""
+    return jnp.sin(x), jnp.cos(x)
+
+
+def sincos_poly(x):
+    """`_sincos_poly` in float32 for a float32-or-narrower `x`, cast back; |x| < SINCOS_LIMIT."""
+    s, c = _sincos_poly(x.astype(jnp.float32))
+    return s.astype(x.dtype), c.astype(x.dtype)
+
+
+def fast_sincos(dtype) -> bool:
+    """Whether `with_sincos` uses the float32 polynomial for this dtype (float64 keeps XLA's)."""
+    return jnp.finfo(dtype).bits <= 32
+
+
+def with_sincos(fn, reach, *operands):
+    """`fn(sincos, *operands)` with `sincos(x) -> (sin x, cos x)` the fastest exact choice.
+
+    Float64 gets XLA's `sin`/`cos` (exact). Narrower floats get the float32 polynomial
+    (`_sincos_poly`, computed in float32 and cast back) when every `|reach| < SINCOS_LIMIT`,
+    where `reach` bounds every argument `fn` passes to `sincos` (e.g. `|t| · π/2` for slerp);
+    otherwise the whole batch takes XLA's functions, through a `lax.cond` on that one scalar
+    predicate (an elementwise select would evaluate XLA's sin for every element: it measured 3 ms
+    per 1e6, 4x the polynomial). Under `vmap` the cond becomes a select: both run, still exact.
+    The cond materialises its operands and results: pass the kernel's raw inputs and wrap the
+    whole kernel, so that the polynomial branch stays one fused loop.
+    """
+    dtype = jnp.result_type(*operands)
+    if not fast_sincos(dtype):
+        return fn(sincos_xla, *operands)
+    far = jnp.any(jnp.abs(reach) >= SINCOS_LIMIT)
+    return lax.cond(far, lambda *a: fn(sincos_xla, *a), lambda *a: fn(sincos_poly, *a), *operands)
+
+
 def _horner(s, coefficients):
     out = jnp.full_like(s, coefficients[-1])
     for c in coefficients[-2::-1]:
@@ -74,15 +150,87 @@ _COS = (1.0, -1.0 / 2, 1.0 / 24, -1.0 / 720)  # cos(x)
 _ATAN = (1.0, -1.0 / 3, 1.0 / 5, -1.0 / 7)  # atan(x) / x
 
 
-def sinc_cos_sq(s):
-    """`(sin(x)/x, cos(x))` as smooth functions of `s = x**2`, sharing one branch decision."""
+def sinc_cos_sq(s, sincos=None):
+    """`(sin(x)/x, cos(x))` as smooth functions of `s = x**2`, sharing one branch decision.
+
+    `sincos` is the sine/cosine pair to use (as handed out by `with_sincos`); by default this call
+    picks one itself. Callers that can wrap their whole kernel in `with_sincos` should (exp does):
+    the `lax.cond` here materialises its operand and both results.
+    """
+    if sincos is None:
+        return with_sincos(lambda sincos, s: sinc_cos_sq(s, sincos), s * (1 / SINCOS_LIMIT), s)
     small = s < series_threshold(s.dtype)
     s_closed = jnp.where(small, jnp.ones_like(s), s)
     s_series = jnp.where(small, s, jnp.zeros_like(s))
     x = jnp.sqrt(s_closed)
-    sinc = jnp.where(small, _horner(s_series, _SINC), jnp.sin(x) / x)
-    cos = jnp.where(small, _horner(s_series, _COS), jnp.cos(x))
-    return sinc, cos
+    sin, cos = sincos(x)
+    return jnp.where(small, _horner(s_series, _SINC), sin / x), jnp.where(small, _horner(s_series, _COS), cos)
+
+
+def elementwise_jvp(fn):
+    """`fn(*arrays) -> array` (elementwise, broadcasting) with a derivative rule that XLA:CPU stages well.
+
+    The rule evaluates `fn` and its partial derivatives (forward-mode autodiff of `fn` along each
+    unit direction, so they are exactly autodiff's, series branches included) as one stacked
+    loop, and returns the tangent `Σ ∂fn/∂x_i · dx_i`: linear and elementwise in the tangents, so
+    reverse mode saves one array per input and transposes to per-row multiply-adds, where
+    autodiff of a branchy kernel saved (and XLA materialised) every intermediate. The rule is
+    differentiable again (Hessians, jacfwd of jacrev).
+    """
+    rule_fn = jax.custom_jvp(fn)
+
+    @rule_fn.defjvp
+    def _rule(primals, tangents):
+        args = tuple(jnp.broadcast_arrays(*primals))
+        unit = lambda i: tuple(jnp.ones_like(a) if j == i else jnp.zeros_like(a) for j, a in enumerate(args))  # noqa: E731
+        units = [unit(i) for i in range(len(args))]
+        out = fn(*args)
+        stacked = jnp.stack([out, *(jax.jvp(fn, args, u)[1] for u in units)])
+        partials = [stacked[i] for i in range(1, len(args) + 1)]
+        return stacked[0], functools.reduce(jnp.add, [d * t for d, t in zip(partials, tangents)])
+
+    return functools.wraps(fn)(rule_fn)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def scaled_sinc_cos(scaled, s, a):
+    """`(e^a cos x, e^a sin(x)/x)`, with `x = sqrt(s)`; without `e^a` if not `scaled`.
+
+    The per-row factors of `exp` (`[e^a cos‖v‖, e^a sinc‖v‖ v]`) and `from_rotvec`, on the fastest
+    exact sine (`with_sincos`, one cond whose operands are just `s` and `a`), smooth in `s` at 0
+    (`sinc_cos_sq`). Handing the kernel's per-row factors out of the cond, not its `(..., 4)`
+    output, keeps the output in the row layout (a stacked output came back column-major and
+    cost a copy), and the derivative rule below keeps autodiff out of the cond.
+    """
+    out = with_sincos(functools.partial(_scaled_sinc_cos, scaled), s * (1 / SINCOS_LIMIT), s, a)
+    return out[0], out[1]
+
+
+def _scaled_sinc_cos(scaled, sincos, s, a):
+    sinc, cos = sinc_cos_sq(s, sincos)
+    if scaled:
+        scale = jnp.exp(a)
+        cos, sinc = scale * cos, scale * sinc
+    return jnp.stack([cos, sinc])
+
+
+@scaled_sinc_cos.defjvp
+def _scaled_sinc_cos_jvp(scaled, primals, tangents):
+    # ∂/∂a is the factor itself; ∂/∂s comes out of the same cond by forward-mode autodiff of
+    # the smooth kernel (series below the switch), so the rule is exact and differentiable again
+    (s, a), (ds, da) = primals, tangents
+
+    def with_partial(sincos, s, a):
+        f = lambda s: _scaled_sinc_cos(scaled, sincos, s, a)  # noqa: E731
+        out, d_out = jax.jvp(f, (s,), (jnp.ones_like(s),))
+        return jnp.concatenate([out, d_out])
+
+    # a tuple, not a stack, and per-row products: their transpose is elementwise (a stacked tangent
+    # transposed into pads and a reduction over the stacked axis, two more (2, ...) arrays)
+    cos, sinc, d_cos, d_sinc = (x[0] for x in jnp.split(with_sincos(with_partial, s * (1 / SINCOS_LIMIT), s, a), 4))
+    if scaled:
+        return (cos, sinc), (d_cos * ds + cos * da, d_sinc * ds + sinc * da)
+    return (cos, sinc), (d_cos * ds, d_sinc * ds)
 
 
 def sinc_series(s):
