@@ -12,6 +12,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
+from ._public import public
 from ._safe import abs0, atan2_nonneg, atan_ratio_series, inverse_norm, rescale, series_threshold, sqrt0
 from ._shapes import as_floats, float_dtype, prepare, quats
 
@@ -42,6 +43,7 @@ def batch_tuple(shape) -> tuple[int, ...]:
     return (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
 
 
+@public()
 def norm(q: ArrayLike) -> Scalar:
     """Euclidean norm `sqrt(w² + x² + y² + z²)`, shape `(...)`.
 
@@ -59,6 +61,7 @@ def norm(q: ArrayLike) -> Scalar:
     return sqrt0(C.sumsq(*c)) * unscale
 
 
+@public()
 def normalize(q: ArrayLike) -> Quat:
     """Unit quaternion `q / ‖q‖`, shape `(..., 4)`. The zero quaternion gives NaN (policy).
 
@@ -76,6 +79,7 @@ def normalize(q: ArrayLike) -> Quat:
     return C.stack(*(r * ci for ci in c))
 
 
+@public()
 def conjugate(q: ArrayLike) -> Quat:
     """Conjugate `q* = [w, -x, -y, -z]`, shape `(..., 4)`.
 
@@ -89,6 +93,7 @@ def conjugate(q: ArrayLike) -> Quat:
     return C.stack(w, -x, -y, -z)
 
 
+@public()
 def inverse(q: ArrayLike) -> Quat:
     """True multiplicative inverse `q⁻¹ = q* / ‖q‖²`, shape `(..., 4)`.
 
@@ -108,6 +113,7 @@ def inverse(q: ArrayLike) -> Quat:
     return C.stack(w / den, -x / den, -y / den, -z / den)
 
 
+@public()
 def multiply(a: ArrayLike, b: ArrayLike) -> Quat:
     """Hamilton product `a b`, shape `broadcast(a, b)`.
 
@@ -124,6 +130,7 @@ def multiply(a: ArrayLike, b: ArrayLike) -> Quat:
     return C.stack(*C.hamilton(C.unstack(a), C.unstack(b)))
 
 
+@public()
 def dot(a: ArrayLike, b: ArrayLike) -> Scalar:
     """4D dot product `aw bw + ax bx + ay by + az bz`, shape `broadcast(a, b)[:-1]`.
 
@@ -136,6 +143,7 @@ def dot(a: ArrayLike, b: ArrayLike) -> Scalar:
     return jnp.sum(a * b, axis=-1)
 
 
+@public()
 def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
     """Rotate points actively: the vector part of `q [0, v] q⁻¹`, shape `broadcast(q, v)`.
 
@@ -176,6 +184,7 @@ def _rotate_by_one(q, v):
     return C.stack(*(m[i][0] * p[0] + m[i][1] * p[1] + m[i][2] * p[2] for i in range(3)))
 
 
+@public()
 def difference(a: ArrayLike, b: ArrayLike) -> Quat:
     """Angular displacement `d = b a⁻¹`, the rotation with `d a = b`, shape `broadcast(a, b)`.
 
@@ -190,6 +199,7 @@ def difference(a: ArrayLike, b: ArrayLike) -> Quat:
     return multiply(b, inverse(a))
 
 
+@public()
 def canonicalize(q: ArrayLike) -> Quat:
     """The one of `q`, `-q` whose first non-zero component is positive (so `w ≥ 0`).
 
@@ -239,6 +249,7 @@ def _half_angle_sq(w, n2):
     return jnp.where(series, n2s * k * k, alpha * alpha)
 
 
+@public()
 def angle_squared(q: ArrayLike) -> Scalar:
     """Squared rotation angle `θ²`, shape `(...)`: smooth at the identity, unlike `angle(q)**2`.
 
@@ -256,6 +267,7 @@ def angle_squared(q: ArrayLike) -> Scalar:
     return 4.0 * _half_angle_sq(w, C.sumsq(x, y, z))
 
 
+@public()
 def angle(q: ArrayLike) -> Scalar:
     """Rotation angle `θ = 2 atan2(‖v‖, |w|)` in `[0, π]`, shape `(...)`.
 
@@ -273,6 +285,7 @@ def angle(q: ArrayLike) -> Scalar:
     return 2.0 * _half_angle(w, C.sumsq(x, y, z))
 
 
+@public()
 def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
     """Geodesic distance `angle(b a*)` between two orientations, in `[0, π]`, shape `(...)`.
 
@@ -345,6 +358,7 @@ def _relative(a, b):
     return _relative_parts(a, b)[4:]
 
 
+@public()
 def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
     """Squared geodesic distance `angle_between(a, b)²`, smooth (exact Hessian) at `a == b`.
 
@@ -362,6 +376,7 @@ def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
     return 4.0 * _half_angle_sq(w, C.sumsq(*v))
 
 
+@public()
 def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Quat:
     """`[cos(θ/2), sin(θ/2) n̂]` with `n̂ = axis / ‖axis‖`, shape `broadcast(axis, angle)`.
 
@@ -384,6 +399,7 @@ def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Quat:
     return C.stack(w, *(k * c for c in a))
 
 
+@public()
 def to_axis_angle(q: ArrayLike) -> tuple[Vec3, Scalar]:
     """`(axis, angle)` of the rotation: unit axis `(..., 3)`, angle `(...)` in `[0, π]`.
 

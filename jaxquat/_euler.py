@@ -10,6 +10,7 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat, Vec3
+from ._public import public
 from ._safe import atan2_nonneg, rescale, sqrt0
 from ._shapes import prepare, quats
 
@@ -33,6 +34,7 @@ def _elementary(axis: int, angle):
     return (jnp.cos(half), *v)
 
 
+@public(static=("seq",))
 def from_euler(angles: ArrayLike, seq: str) -> Quat:
     """Quaternion from Euler angles `(..., 3)` (radians), shape `(..., 4)`.
 
@@ -80,6 +82,7 @@ def _safe_atan2_jvp(primals, tangents):
     return _safe_atan2(y, x), (x * dy - y * dx) * inv
 
 
+@public(static=("seq",))
 def to_euler(q: ArrayLike, seq: str) -> Vec3:
     """Euler angles `(..., 3)` of the rotation, in SciPy's convention for `seq`.
 

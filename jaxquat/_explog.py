@@ -13,10 +13,12 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat
+from ._public import public
 from ._safe import atan_ratio, elementwise_jvp, rescale, scaled_sinc_cos
 from ._shapes import prepare, quats
 
 
+@public()
 def exp(p: ArrayLike) -> Quat:
     """Quaternion exponential `exp [a, v] = e^a [cos‖v‖, sinc(‖v‖) v]`, shape `(..., 4)`.
 
@@ -38,6 +40,7 @@ def exp(p: ArrayLike) -> Quat:
     return C.stack(cos, *(sinc * c for c in v))
 
 
+@public()
 def log(q: ArrayLike) -> Quat:
     """Quaternion logarithm `[ln‖q‖, atan2(‖v‖, w) v/‖v‖]`, shape `(..., 4)`.
 
@@ -76,6 +79,7 @@ def _log_factor(n2, w):
     return jnp.where(w * w + n2 < jnp.inf, k, jnp.nan)  # inf components: ln‖q‖ = inf, the angle NaN
 
 
+@public()
 def power(q: ArrayLike, t: ArrayLike) -> Quat:
     """Power `q^t = exp(t log q)` of a unit quaternion, shape `broadcast(q, t)`.
 

@@ -6,9 +6,11 @@ import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
 from ._algebra import Quat
+from ._public import public
 from ._shapes import quats
 
 
+@public()
 def from_xyzw(q: ArrayLike) -> Quat:
     """Scalar-last `[x, y, z, w]` -> jaxquat's scalar-first `[w, x, y, z]`, shape `(..., 4)`.
 
@@ -21,6 +23,7 @@ def from_xyzw(q: ArrayLike) -> Quat:
     return jnp.roll(q, 1, axis=-1)
 
 
+@public()
 def to_xyzw(q: ArrayLike) -> Quat:
     """Scalar-first `[w, x, y, z]` -> scalar-last `[x, y, z, w]` (e.g. for SciPy's `from_quat`).
 

@@ -11,12 +11,14 @@ from . import _components as C
 from ._algebra import Quat
 from ._eig import top_eigh
 from ._procrustes import horn_matrix
+from ._public import public
 from ._safe import power_of_two_scale, rescale
 from ._shapes import prepare, quats
 
 Matrix = Float[Array, "*batch 3 3"]
 
 
+@public()
 def to_matrix(q: ArrayLike) -> Matrix:
     """3×3 rotation matrix `R` with `R v = rotate(q, v)`, shape `(..., 3, 3)`.
 
@@ -139,6 +141,7 @@ def _is_rotation(m):
     return (dev <= 64 * jnp.finfo(m.dtype).eps) & (_det(m) > 0)
 
 
+@public()
 def from_matrix(m: ArrayLike) -> Quat:
     """Unit quaternion (canonical, `w ≥ 0`) of the rotation nearest to a 3×3 matrix, `(..., 4)`.
 

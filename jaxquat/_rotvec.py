@@ -7,10 +7,12 @@ from jaxtyping import ArrayLike
 
 from . import _components as C
 from ._algebra import Quat, Vec3
+from ._public import public
 from ._safe import atan_ratio, elementwise_jvp, rescale, scaled_sinc_cos
 from ._shapes import prepare, quats
 
 
+@public()
 def from_rotvec(r: ArrayLike) -> Quat:
     """Quaternion of the rotation vector `r = θ n̂`: `[cos(θ/2), sinc(θ/2) r/2]`, shape `(..., 4)`.
 
@@ -29,6 +31,7 @@ def from_rotvec(r: ArrayLike) -> Quat:
     return C.stack(cos, *(k * c for c in half))
 
 
+@public()
 def to_rotvec(q: ArrayLike) -> Vec3:
     """Rotation vector `θ n̂` with θ ∈ [0, π] (the shortest representative), shape `(..., 3)`.
 

@@ -42,6 +42,7 @@ from jaxtyping import ArrayLike
 from . import _components as C
 from ._algebra import Quat, difference, multiply
 from ._explog import power
+from ._public import public
 from ._safe import (
     SINCOS_LIMIT,
     _horner,
@@ -209,6 +210,7 @@ def _signed_r2_jvp(primals, tangents):
     return flip * r2, p * (dot(c0, dc0) + dot(c1, dc1)) - m * (dot(c1, dc0) + dot(c0, dc1))
 
 
+@public(static=("method",))
 def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike, *, method: str = "geometric") -> Quat:
     """Shortest-arc spherical linear interpolation from `q0` (t = 0) to `q1` (t = 1).
 

@@ -33,6 +33,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
 from ._algebra import angle_between, angle_between_squared, rotate
+from ._public import public
 from ._safe import rescale, sqrt0
 from ._shapes import batch_shape, prepare, quats
 
@@ -41,6 +42,7 @@ Scalar = Float[Array, "*batch"]
 _CHORDAL_SQ_PER_SIN_SQ = 8.0  # ‖R(a) − R(b)‖²_F = 6 − 2 tr(Rᵀ R̂) = 4 − 4 cos θ = 8 sin²(θ/2)
 
 
+@public()
 def geodesic(q: ArrayLike, p: ArrayLike) -> Scalar:
     """Geodesic angle θ between the orientations, in `[0, π]` (`jaxquat.angle_between`).
 
@@ -53,6 +55,7 @@ def geodesic(q: ArrayLike, p: ArrayLike) -> Scalar:
     return angle_between(*quats("losses.geodesic", q=q, p=p))
 
 
+@public()
 def geodesic_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
     """θ², smooth at a perfect match (exact Hessian; `jaxquat.angle_between_squared`).
 
@@ -65,6 +68,7 @@ def geodesic_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
     return angle_between_squared(*quats("losses.geodesic_squared", q=q, p=p))
 
 
+@public()
 def quaternion_distance(q: ArrayLike, p: ArrayLike) -> Scalar:
     """`1 − ⟨q̂, p̂⟩²` with `q̂ = q/‖q‖`: equal to `sin²(θ/2)`, in `[0, 1]`, smooth everywhere.
 
@@ -115,6 +119,7 @@ def _sin_sq_half_jvp(primals, tangents):
     return _sin_sq_half(q, p), C.row_dot(grad_q, dq) + C.row_dot(grad_p, dp)
 
 
+@public()
 def chordal_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
     """`‖R(q) − R(p)‖²_F = 8 sin²(θ/2)`, in `[0, 8]`, smooth everywhere.
 
@@ -128,6 +133,7 @@ def chordal_squared(q: ArrayLike, p: ArrayLike) -> Scalar:
     return _CHORDAL_SQ_PER_SIN_SQ * _sin_sq_half(*quats("losses.chordal_squared", q=q, p=p))
 
 
+@public()
 def chordal(q: ArrayLike, p: ArrayLike) -> Scalar:
     """Chordal distance `‖R(q) − R(p)‖_F = 2√2 sin(θ/2)`, in `[0, 2√2]`; gradient 0 at θ = 0.
 
@@ -140,6 +146,7 @@ def chordal(q: ArrayLike, p: ArrayLike) -> Scalar:
     return sqrt0(_CHORDAL_SQ_PER_SIN_SQ * _sin_sq_half(*quats("losses.chordal", q=q, p=p)))
 
 
+@public()
 def point_transfer(
     q: ArrayLike,
     t: ArrayLike,
