@@ -113,6 +113,13 @@ def load_peer(factory):
         return None
 
 
+def host_peers_skipped() -> bool:
+    """True under `JAXQUAT_BENCH_PEERS=jax` (benchmarks/gpu.py): host-side peers would time the host."""
+    import os
+
+    return os.environ.get("JAXQUAT_BENCH_PEERS") == "jax"
+
+
 def measure_op(op, jax_libs, eager_libs, data, jdata, budget):
     """Time one op for every library that has it: ({lib: seconds}, {lib: compile seconds}).
 
@@ -128,6 +135,8 @@ def measure_op(op, jax_libs, eager_libs, data, jdata, budget):
             except Exception as e:
                 print(f"({lib} {op}: {type(e).__name__}: {str(e)[:80]})")
     for lib, pair in eager_libs.items():
+        if host_peers_skipped():
+            break
         if pair and op in pair[0]:
             (fn, names), prep = pair[0][op], pair[1]
             try:
