@@ -154,3 +154,103 @@ def _top_eigh_jvp(primals, tangents):
     b = jnp.where(simple[..., None, None], b, eye)
     dv = _spd_solve(b, dav - v * dlam[..., None])  # b is positive definite: eigenvalues c and λ − λⱼ
     return (lam, v, gap), (dlam, jnp.where(simple[..., None], dv, 0.0), jnp.zeros_like(gap))
+
+
+def _psd_pivots(a):
+    """Unrolled semi-definite Cholesky of symmetric `a` `(..., n, n)`: (lower entries, kept pivots).
+
+    A pivot at or below `n eps tr(a)` (rank deficiency up to rounding: noise-free or coplanar
+    points, fewer points than unknowns) gives a zero column instead of a NaN or a huge one, so
+    `L Lᵀ = a` up to rounding for any positive semi-definite `a`. Elementwise on batch-shaped
+    entries (no LAPACK call: it partitions along a sharded batch like `_spd_solve`), and
+    differentiable: the guarded square root and divide have finite derivatives on both branches.
+    """
+    n = a.shape[-1]
+    eps = jnp.finfo(a.dtype).eps
+    tol = jax.lax.stop_gradient(n * eps * jnp.abs(jnp.trace(a, axis1=-2, axis2=-1)))
+    low = [[None] * n for _ in range(n)]
+    kept = [None] * n
+    for j in range(n):
+        pivot = a[..., j, j] - sum((low[j][k] ** 2 for k in range(j)), 0.0)
+        kept[j] = pivot > tol
+        d = jnp.sqrt(jnp.where(kept[j], pivot, 1.0))
+        low[j][j] = jnp.where(kept[j], d, 0.0)
+        for i in range(j + 1, n):
+            dot = sum((low[i][k] * low[j][k] for k in range(j)), 0.0)
+            low[i][j] = jnp.where(kept[j], (a[..., i, j] - dot) / d, 0.0)
+    return low, kept
+
+
+def psd_cholesky(a):
+    """Lower `L` `(..., n, n)` with `L Lᵀ = a` for symmetric positive semi-definite `a`.
+
+    Columns whose pivot is at rounding level (`≤ n eps tr(a)`) are zero: the factor of a
+    rank-deficient matrix is exact up to rounding, where `jnp.linalg.cholesky` gives NaN.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from jaxquat._eig import psd_cholesky
+        >>> x = jnp.array([[1.0, 2.0], [2.0, 4.0]])  # rank 1
+        >>> print(psd_cholesky(x))
+        [[1. 0.]
+         [2. 0.]]
+    """
+    n = a.shape[-1]
+    low, _ = _psd_pivots(a)
+    zero = jnp.zeros_like(a[..., 0, 0])
+    return jnp.stack([jnp.stack([low[i][j] if j <= i else zero for j in range(n)], axis=-1) for i in range(n)],
+                     axis=-2)
+
+
+def psd_solve(a, r):
+    """A solution `x` of `a x = r` for symmetric positive semi-definite `a` `(..., n, n)`, `r` `(..., n)`.
+
+    Through `psd_cholesky`: the components at dropped (rounding-level) pivots are set to 0, so a
+    singular `a` gives a finite answer (exact where `r` lies in the range of `a`) and finite
+    derivatives, never NaN. An indefinite `a` is treated the same way at its non-positive pivots.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from jaxquat._eig import psd_solve
+        >>> print(psd_solve(jnp.array([[2.0, 0.0], [0.0, 0.0]]), jnp.array([4.0, 0.0])))
+        [2. 0.]
+    """
+    n = a.shape[-1]
+    low, kept = _psd_pivots(a)
+    diag = [jnp.where(kept[i], low[i][i], 1.0) for i in range(n)]
+    y = [None] * n
+    for i in range(n):  # L y = r on the kept pivots
+        y[i] = jnp.where(kept[i], (r[..., i] - sum((low[i][k] * y[k] for k in range(i)), 0.0)) / diag[i], 0.0)
+    x = [None] * n
+    for i in reversed(range(n)):  # Lᵀ x = y
+        x[i] = jnp.where(kept[i], (y[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), 0.0)) / diag[i], 0.0)
+    return jnp.stack(x, axis=-1)
+
+
+def psd_factor_solve(a, b):
+    """`(L, X)`: `L = psd_cholesky(a)` and `X` `(..., n, k)` solving `L X = b` on the kept pivots.
+
+    Rows of `X` at dropped pivots are 0, so `L X = b` holds (up to rounding) whenever the columns
+    of `b` lie in the range of `a` — as a cross-covariance `Σ wᵢ aᵢ bᵢᵀ` does for the scatter
+    `Σ wᵢ aᵢ aᵢᵀ` of the same points. Then `[Lᵀ; Xᵀ]` is a factor of the joint scatter's
+    leading columns: `L Lᵀ = a` and `L X = b`.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from jaxquat._eig import psd_factor_solve
+        >>> low, x = psd_factor_solve(jnp.array([[4.0, 0.0], [0.0, 0.0]]), jnp.array([[2.0], [0.0]]))
+        >>> print(low @ x)
+        [[2.]
+         [0.]]
+    """
+    n, k = a.shape[-1], b.shape[-1]
+    low, kept = _psd_pivots(a)
+    diag = [jnp.where(kept[i], low[i][i], 1.0) for i in range(n)]
+    x = [[None] * k for _ in range(n)]
+    for c in range(k):
+        for i in range(n):
+            dot = sum((low[i][j] * x[j][c] for j in range(i)), 0.0)
+            x[i][c] = jnp.where(kept[i], (b[..., i, c] - dot) / diag[i], 0.0)
+    zero = jnp.zeros_like(a[..., 0, 0])
+    low = jnp.stack([jnp.stack([low[i][j] if j <= i else zero for j in range(n)], axis=-1) for i in range(n)], axis=-2)
+    return low, jnp.stack([jnp.stack(row, axis=-1) for row in x], axis=-2)

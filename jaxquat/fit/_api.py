@@ -68,19 +68,24 @@ def _default_tol(dtype):
     return float(jnp.finfo(dtype).eps) ** 0.75  # 1.8e-12 in float64, 6.4e-6 in float32
 
 
-def _iterate(source, target, w, q, t, s, opts):
-    """vmap the single-problem solver over the flattened batch (under Auto axes, if sharded)."""
-    batch = source.shape[:-2]
+def _batched(fn, spec_of, *args):
+    """vmap a single-problem function over the flattened batch of `spec_of` (under Auto axes, if sharded)."""
+    batch = spec_of.shape[:-2]
 
     def local(*args):
-        lead = args[0].shape[:-2]
+        lead = jax.tree.leaves(args)[0].shape[:len(batch)]
         flat = lambda x: x.reshape((-1,) + x.shape[len(lead):])  # noqa: E731
-        out = jax.vmap(lambda *a: _iterative.solve_one(*a, **opts))(*(flat(x) for x in args))
-        return tuple(x.reshape(lead + x.shape[1:]) for x in out)
+        out = jax.vmap(fn)(*jax.tree.map(flat, args))
+        return jax.tree.map(lambda x: x.reshape(lead + x.shape[1:]), out)
 
     if explicit_mesh_in_context():  # optimistix/lineax do not trace under Explicit axes
-        local = batch_parallel(local, out_spec=P(*(explicit_spec(source, len(batch)) or ())))
-    return local(source, target, w, q, t, s)
+        local = batch_parallel(local, out_spec=P(*(explicit_spec(spec_of, len(batch)) or ())))
+    return local(*args)
+
+
+def _iterate(source, target, w, q, t, s, opts):
+    """Robust losses: vmap the per-point single-problem solver over the flattened batch."""
+    return _batched(lambda *a: _iterative.solve_one(*a, **opts), source, source, target, w, q, t, s)
 
 
 def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_scale, irls_steps, init,
@@ -120,8 +125,10 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
     dtype = source.dtype
     rtol = _default_tol(dtype) if rtol is None else rtol
     atol = _default_tol(dtype) if atol is None else atol
+    iterative = solver != "closed"
     if loss is None:
-        q, t, s, degenerate = _closed.solve(source, target, w, translation=translation, scale=scale)
+        m = _closed.moments(source, target, w, translation=translation)
+        q, t, s, degenerate = _closed.solve_moments(m, translation=translation, scale=scale)
         steps = jnp.zeros_like(q[..., 0], jnp.int32)
     else:
         q, t, s, degenerate = _closed.irls(source, target, w, translation=translation, scale=scale,
@@ -130,7 +137,13 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
     converged = jnp.ones_like(q[..., 0], bool)
     if init is not None:
         q = init
-    if solver != "closed":
+    if iterative and loss is None:  # least squares: the compressed problem, from the moments
+        one = lambda m, q, s: _iterative.solve_compressed(  # noqa: E731
+            m, q, s, init_given=init is not None, scale=scale, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
+        q, s, converged, steps = _batched(one, source, m, q, s)
+        q = jnp.where(q[..., :1] < 0, -q, q)
+        t = _closed.translation_of(q, s, m) if translation else t
+    elif iterative:
         opts = dict(translation=translation, scale=scale, loss=loss, loss_scale=loss_scale, solver=solver,
                     rtol=rtol, atol=atol, max_steps=max_steps)
         q, t, s, converged, steps = _iterate(source, target, w, q, t, s, opts)

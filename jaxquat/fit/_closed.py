@@ -20,6 +20,9 @@ correct for isotropic point sets, where autodiff through `eigh`/`svd` is NaN.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import jax
 import jax.numpy as jnp
 
 from .._algebra import rotate
@@ -28,50 +31,123 @@ from .._procrustes import horn_matrix
 from . import _robust
 
 
-def _centroid(x, w, wsum):
-    return jnp.einsum("...m,...mi->...i", w, x) / wsum[..., None]
+class Moments(NamedTuple):
+    """Weighted moments of one or a batch of problems: everything a least-squares fit reads
+    from the points. `a`, `b` are the source and target points, centred on their weighted
+    centroids for a pose (about the origin for a rotation)."""
+
+    wsum: jax.Array  # (...)        Σ wᵢ
+    mu_a: jax.Array  # (..., 3)     Σ wᵢ sourceᵢ / Σ wᵢ (zeros for a rotation)
+    mu_b: jax.Array  # (..., 3)
+    caa: jax.Array  # (..., 3, 3)  Σ wᵢ aᵢ aᵢᵀ
+    cab: jax.Array  # (..., 3, 3)  Σ wᵢ aᵢ bᵢᵀ
 
 
-def _is_degenerate(a, w, wsum, lam, gap):
+@jax.custom_jvp
+def _sums(xs):
+    """`[Σₘ x for x in xs]` over the last axis, as ONE variadic reduction: XLA:CPU runs it as a
+    single loop over the points that computes every sum (its producers, the products, fused in),
+    where separate sums or einsums read the points once each (5× slower at 10⁴ × 100 float32).
+
+    `lax.reduce` with several operands has no derivative rule, so the tangent is plain
+    `jnp.sum` of the tangents (linear: forward, reverse and higher derivatives all work).
+    """
+    zeros = tuple(jnp.zeros((), x.dtype) for x in xs)
+    return list(jax.lax.reduce(tuple(xs), zeros, lambda u, v: tuple(x + y for x, y in zip(u, v)), (xs[0].ndim - 1,)))
+
+
+@_sums.defjvp
+def _sums_jvp(primals, tangents):
+    (xs,), (dxs,) = primals, tangents
+    return _sums(xs), [jnp.sum(dx, axis=-1) for dx in dxs]
+
+
+def _outer(u, v):
+    return jnp.stack([jnp.stack([u[i] * v[j] for j in range(3)], axis=-1) for i in range(3)], axis=-2)
+
+
+def moments(source, target, w, *, translation: bool) -> Moments:
+    """Weighted centroids (one pass over the points), then the centred second moments (a second pass).
+
+    Centring first keeps float32 accurate for points far from the origin (moments about the
+    origin minus the centroid's outer product cancel catastrophically). The second pass also
+    sums the centred points themselves, rᵃ = Σ wᵢ aᵢ (0 but for the centroid's rounding), and
+    corrects with it — the corrected two-pass algorithm (Chan, Golub & LeVeque 1983):
+    ā += rᵃ/W, Caa −= rᵃ rᵃᵀ/W, Cab −= rᵃ rᵇᵀ/W, exact for any centroid error.
+    """
+    sc = [source[..., i] for i in range(3)]
+    tc = [target[..., i] for i in range(3)]
+    if translation:
+        first = _sums([w] + [w * x for x in sc + tc])
+        wsum = first[0]
+        wsafe = jnp.where(wsum > 0, wsum, 1.0)
+        mu = [x / wsafe for x in first[1:]]
+        ac = [sc[i] - mu[i][..., None] for i in range(3)]
+        bc = [tc[i] - mu[3 + i][..., None] for i in range(3)]
+    else:
+        wsum = jnp.sum(w, axis=-1)
+        ac, bc = sc, tc
+    wa = [w * x for x in ac]
+    pairs = [(i, j) for i in range(3) for j in range(i, 3)]
+    sums = _sums([wa[i] * ac[j] for i, j in pairs] + [wa[i] * bc[j] for i in range(3) for j in range(3)]
+                 + ((wa + [w * x for x in bc]) if translation else []))
+    caa = [[None] * 3 for _ in range(3)]
+    for k, (i, j) in enumerate(pairs):
+        caa[i][j] = caa[j][i] = sums[k]
+    caa = jnp.stack([jnp.stack(row, axis=-1) for row in caa], axis=-2)
+    cab = jnp.stack([jnp.stack(sums[6 + 3 * i:9 + 3 * i], axis=-1) for i in range(3)], axis=-2)
+    if not translation:
+        zero = jnp.zeros_like(source[..., 0, :])
+        return Moments(wsum, zero, zero, caa, cab)
+    ra, rb = sums[15:18], sums[18:21]
+    ea, eb = [x / wsafe for x in ra], [x / wsafe for x in rb]
+    caa = caa - _outer(ra, ea)
+    cab = cab - _outer(ra, eb)
+    mu_a = jnp.stack([mu[i] + ea[i] for i in range(3)], axis=-1)
+    mu_b = jnp.stack([mu[3 + i] + eb[i] for i in range(3)], axis=-1)
+    return Moments(wsum, mu_a, mu_b, caa, cab)
+
+
+def _is_degenerate(c, wsum, lam, gap):
     """Rank < 2 of the weighted source scatter C, no weight, or a repeated top eigenvalue of N.
 
     Rank < 2 ⇔ e₁e₂ + e₁e₃ + e₂e₃ = (tr(C)² − tr(C²))/2 ≈ 0 relative to tr(C)²: the second
     invariant of C, which costs no eigendecomposition (it lies within 3× of e₁e₂).
     """
-    c = jnp.einsum("...m,...mi,...mj->...ij", w, a, a)
     # divided by its largest entry: the invariants are quartic in the coordinates, and overflowed
     # (float32 above ~1e9, float64 above ~1e77) or underflowed where the fit itself is fine
     big = jnp.max(jnp.abs(c), axis=(-2, -1), keepdims=True)
     c = c / jnp.where(big > 0, big, 1.0)
     tr = jnp.trace(c, axis1=-2, axis2=-1)
     c2 = 0.5 * (tr * tr - jnp.sum(c * c, axis=(-2, -1)))
-    eps = jnp.finfo(a.dtype).eps
-    tiny = jnp.finfo(a.dtype).tiny
+    eps = jnp.finfo(c.dtype).eps
+    tiny = jnp.finfo(c.dtype).tiny
     flat = c2 <= 1e3 * eps * jnp.maximum(tr * tr, tiny)
     not_unique = gap <= 1e3 * eps * jnp.maximum(jnp.abs(lam), tiny)
     return flat | not_unique | (wsum <= 0)
 
 
-def solve(source, target, w, *, translation: bool, scale: bool):
-    """Weighted closed-form fit. Returns (q, t, s, degenerate)."""
-    wsum = jnp.sum(w, axis=-1)
-    wsafe = jnp.where(wsum > 0, wsum, 1.0)
-    if translation:
-        mu_a, mu_b = _centroid(source, w, wsafe), _centroid(target, w, wsafe)
-        a, b = source - mu_a[..., None, :], target - mu_b[..., None, :]
-    else:
-        mu_a = mu_b = jnp.zeros_like(source[..., 0, :])
-        a, b = source, target
-    n_matrix = horn_matrix(jnp.einsum("...m,...mi,...mj->...ij", w, a, b))
-    lam, q, gap = top_eigh(n_matrix)
+def translation_of(q, s, m: Moments):
+    """`t = b̄ − s R ā`: the optimal translation for a rotation and scale (exact, not fitted)."""
+    return m.mu_b - s[..., None] * rotate(q, m.mu_a)
+
+
+def solve_moments(m: Moments, *, translation: bool, scale: bool):
+    """Closed-form fit from the moments. Returns (q, t, s, degenerate)."""
+    lam, q, gap = top_eigh(horn_matrix(m.cab))
     q = jnp.where(q[..., :1] < 0, -q, q)
     if scale:
-        spread = jnp.einsum("...m,...mi,...mi->...", w, a, a)
+        spread = jnp.trace(m.caa, axis1=-2, axis2=-1)
         s = lam / jnp.where(spread > 0, spread, 1.0)
     else:
         s = jnp.ones_like(q[..., 0])
-    t = mu_b - s[..., None] * rotate(q, mu_a) if translation else mu_b
-    return q, t, s, _is_degenerate(a, w, wsum, lam, gap)
+    t = translation_of(q, s, m) if translation else m.mu_b
+    return q, t, s, _is_degenerate(m.caa, m.wsum, lam, gap)
+
+
+def solve(source, target, w, *, translation: bool, scale: bool):
+    """Weighted closed-form fit. Returns (q, t, s, degenerate)."""
+    return solve_moments(moments(source, target, w, translation=translation), translation=translation, scale=scale)
 
 
 def residuals(q, t, s, source, target):

@@ -14,7 +14,9 @@ import jax.numpy as jnp
 import jax.scipy.linalg
 import optimistix as optx
 
-from .._algebra import multiply
+from .._algebra import multiply, rotate
+from .._eig import psd_factor_solve, psd_solve
+from .._matrix import to_matrix
 from .._rotvec import from_rotvec
 from . import _closed, _robust
 
@@ -90,11 +92,12 @@ def _run_jaxopt(residual, y0, args, solver, tol, max_steps):
 
 
 def solve_one(source, target, w, q0, t0, s0, **opts):
-    """One problem (no batch axes): returns (q, t, s, converged, steps).
+    """One problem (no batch axes), robust loss, per-point residuals: returns (q, t, s, converged, steps).
 
     The chart is re-centred once at the first solution and the solve repeated: the second solve
     starts at (nearly) the optimum, costs a few steps, and removes early stops of some solvers
     (optimistix Dogleg stopped 2e-10 rad short, whatever its tolerances, from a 60° start).
+    Derivatives: optimistix's (or jaxopt's) implicit differentiation of the optimum.
     """
     dtype = source.dtype
     if jax.config.jax_enable_x64 and dtype != jnp.float64:
@@ -108,25 +111,152 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     return q, t, s, converged, steps1 + steps2
 
 
+def _run(residual, y0, args, solver, rtol, atol, max_steps):
+    if isinstance(solver, str) and solver.startswith("jaxopt"):
+        # jaxopt's stopping measure is a gradient norm, not a step size: 100·atol reaches the
+        # same 1e-10 rad as optimistix on the tests' problems without running to max_steps
+        return _run_jaxopt(residual, y0, args, solver, 100 * atol, max_steps)
+    return _run_optimistix(residual, y0, args, solver, rtol, atol, max_steps)
+
+
+def _stationary(residual, y, args, atol):
+    """First-order optimality at `y`: some solvers (optimistix BFGS) never declare success when
+    started exactly at the optimum (a zero-residual fit)."""
+    r, vjp = jax.vjp(lambda y: residual(y, args), y)
+    gradient = vjp(r)[0]
+    return jnp.max(jnp.abs(gradient)) <= atol * jnp.maximum(1.0, jnp.sum(r * r))
+
+
 def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, loss_scale, solver, rtol, atol,
                     max_steps):
     p = 3 + 3 * translation + scale
     args = jax.lax.stop_gradient((q0, t0, s0)) + (source, target, w)
     residual = _residual_fn(translation, scale, loss, loss_scale)
-    y0 = jnp.zeros(p, source.dtype)
-    if isinstance(solver, str) and solver.startswith("jaxopt"):
-        # jaxopt's stopping measure is a gradient norm, not a step size: 100·atol reaches the
-        # same 1e-10 rad as optimistix on the tests' problems without running to max_steps
-        y, converged, steps = _run_jaxopt(residual, y0, args, solver, 100 * atol, max_steps)
-    else:
-        y, converged, steps = _run_optimistix(residual, y0, args, solver, rtol, atol, max_steps)
-    # Some solvers (optimistix BFGS) never declare success when started exactly at the optimum
-    # (a zero-residual fit): accept first-order optimality at the returned point as well.
-    r, vjp = jax.vjp(lambda y: residual(y, args), y)
-    gradient = vjp(r)[0]
-    stationary = jnp.max(jnp.abs(gradient)) <= atol * jnp.maximum(1.0, jnp.sum(r * r))
+    y, converged, steps = _run(residual, jnp.zeros(p, source.dtype), args, solver, rtol, atol, max_steps)
+    stationary = _stationary(residual, y, args, atol)
     q, t, s = _unpack(y, *args[:3], translation, scale)
     return q, t, s, converged | stationary, steps
+
+
+# Least squares without a robust loss: the compressed problem.
+#
+# With the points centred on their weighted centroids (a pose; about the origin for a rotation),
+# Σ wᵢ ‖s R aᵢ + t' − bᵢ‖² = Σ wᵢ ‖s R aᵢ − bᵢ‖² + Σwᵢ ‖t'‖², t' = t + sR ā − b̄ (the cross
+# term vanishes because Σ wᵢ aᵢ = Σ wᵢ bᵢ = 0): t' = 0 at the optimum for every (R, s), so the
+# translation t = b̄ − sR ā is exact, not an unknown. The rest, s² tr Caa − 2s tr(R Cab) + tr Cbb
+# with Caa = Σ wᵢ aᵢ aᵢᵀ and Cab = Σ wᵢ aᵢ bᵢᵀ, equals ‖s R L − Xᵀ‖²_F + const for any L, X with
+# L Lᵀ = Caa and L X = Cab (a semi-definite Cholesky factor and a triangular solve: the leading
+# columns of the joint scatter's factor; the constant is tr of its Schur complement). So the
+# solver iterates on the 9 residuals vec(s R L − Xᵀ) in (δ, log s): the same minimiser and the
+# same JᵀJ as the M per-point residuals, at O(1) cost per step after one O(M) pass over the points.
+#
+# The chart is q = normalize([1, δ/2]) ⊗ q̂ (Gibbs/Rodrigues): it agrees with exp(δ/2) ⊗ q̂ to
+# second order at δ = 0 (so the Newton step below is the same in either) and its rotation
+# matrix is a rational function of δ, with no branches: a far smaller program to compile and
+# differentiate than `from_rotvec`.
+
+
+def _chart_quat(d, q0):
+    u = jnp.concatenate([jnp.ones_like(d[..., :1]), 0.5 * d], axis=-1)
+    return multiply(u / jnp.sqrt(jnp.sum(u * u, axis=-1, keepdims=True)), q0)
+
+
+def _chart_rotate(d, x):
+    """R(δ) x for the columns of `x` (3, k): R = ((1 − n/4) I + ½ δδᵀ + [δ]×) / (1 + n/4), n = ‖δ‖²."""
+    n = jnp.sum(d * d)
+    dx = jnp.sum(d[:, None] * x, axis=0)
+    cross = jnp.stack([d[1] * x[2] - d[2] * x[1], d[2] * x[0] - d[0] * x[2], d[0] * x[1] - d[1] * x[0]])
+    return ((1.0 - 0.25 * n) * x + 0.5 * d[:, None] * dx[None, :] + cross) / (1.0 + 0.25 * n)
+
+
+def _compressed_residual(scale):
+    def residual(y, args):
+        skip, s0, pa, xt = args  # pa = R(q̂) L
+        s = s0 * jnp.exp(y[3]) if scale else s0
+        r = (s * _chart_rotate(y[:3], pa) - xt).reshape(-1)
+        return jnp.where(skip, jnp.concatenate([y, jnp.zeros(r.shape[0] - y.shape[0], y.dtype)]), r)
+
+    return residual
+
+
+def _derivatives(q, s, m, scale):
+    """Gradient g and Hessian H of f = ½ Σ wᵢ ‖s R aᵢ − bᵢ‖² in the chart at (q, s), and tr(R Cab).
+
+    f = ½ (s² tr Caa − 2s tr(R Cab)) + const, linear in the moments. With K = R Cab, τ = tr K,
+    v = (K₁₂ − K₂₁, K₂₀ − K₀₂, K₀₁ − K₁₀) and tr(R(δ) K) = τ + v·δ + ½ δᵀ(sym K − τI)δ + O(δ³):
+
+        g = [−s v, s² tr Caa − s τ],   H = [[s (τI − sym K), −s v], [−s vᵀ, 2 s² tr Caa − s τ]]
+
+    (the last row and column with `scale` only).
+    """
+    k = to_matrix(q) @ m.cab
+    tau = jnp.trace(k)
+    v = jnp.stack([k[1, 2] - k[2, 1], k[2, 0] - k[0, 2], k[0, 1] - k[1, 0]])
+    h = s * (tau * jnp.eye(3, dtype=k.dtype) - 0.5 * (k + k.T))
+    g = -s * v
+    if scale:
+        a = jnp.trace(m.caa)
+        h = jnp.block([[h, g[:, None]], [g[None, :], (2.0 * s * s * a - s * tau)[None, None]]])
+        g = jnp.concatenate([g, (s * s * a - s * tau)[None]])
+    return g, h, tau
+
+
+def _stationary_at(q, s, m, x, scale, atol):
+    """First-order optimality, ‖Jᵀr‖∞ ≤ atol·max(1, ‖r‖²), from the moments (‖r‖² = s² tr Caa −
+    2s tr(R Cab) + ‖X‖²). Some solvers (optimistix BFGS) never declare success when started
+    exactly at the optimum, and trust-region ones reject rounding-level steps there until max_steps."""
+    g, _, tau = _derivatives(q, s, m, scale)
+    loss = s * s * jnp.trace(m.caa) - 2.0 * s * tau + jnp.sum(x * x)
+    return jnp.max(jnp.abs(g)) <= atol * jnp.maximum(1.0, loss)
+
+
+def _newton_step(q, s, m, scale, converged):
+    """One Newton step on f (`_derivatives`) at the solver's (constant) answer.
+
+    At the optimum y* the gradient g(y*; G) is 0, so `y = y* − H⁻¹ g(y*; G)` has the value y*
+    (up to a polish that removes the solvers' rounding-floor stalls) and, by the implicit
+    function theorem, the derivative of the minimiser: dy = −H⁻¹ ∂g/∂G dG. Plain `jnp`, so
+    forward and reverse mode work and the solver's loop is never differentiated. Degenerate data
+    (H singular) get a zero step along the null directions (`psd_solve`). The value moves only
+    where the solver converged (away from the optimum a Newton step may go anywhere); the
+    derivative is there either way (correct at the optimum only, like any implicit derivative).
+    """
+    g, h, _ = _derivatives(q, s, m, scale)
+    step = -psd_solve(h, g)
+    step = jnp.where(converged, step, step - jax.lax.stop_gradient(step))
+    return _chart_quat(step[:3], q), s * jnp.exp(step[3]) if scale else s
+
+
+def solve_compressed(m, q0, s0, *, init_given, scale, solver, rtol, atol, max_steps):
+    """One problem from its moments `m` (no batch axes): returns (q, s, converged, steps).
+
+    `init_given`: the start `q0` is the user's, not the closed form: the chart is re-centred once
+    at the first solution and the solve repeated (optimistix Dogleg stopped 2e-10 rad short,
+    whatever its tolerances, from a 60° start). From the closed form (the optimum) one solve.
+    """
+    dtype = q0.dtype
+    if jax.config.jax_enable_x64 and dtype != jnp.float64:
+        # optimistix 0.1.0 builds Levenberg–Marquardt's damping in float64 whenever x64 is on,
+        # which breaks its linear solve for float32 data: solve in float64, return float32.
+        up = lambda x: None if x is None else jnp.asarray(x, jnp.float64)  # noqa: E731
+        q, s, converged, steps = solve_compressed(jax.tree.map(up, m), up(q0), up(s0), init_given=init_given,
+                                                  scale=scale, solver=solver, rtol=rtol, atol=atol,
+                                                  max_steps=max_steps)
+        return q.astype(dtype), s.astype(dtype), converged, steps
+    low, x = jax.lax.stop_gradient(psd_factor_solve(m.caa, m.cab))  # constants to the solver; see _newton_step
+    residual = _compressed_residual(scale)
+    q, s = jax.lax.stop_gradient((q0, s0))
+    y0 = jnp.zeros(3 + scale, dtype)
+    steps = jnp.zeros((), jnp.int32)
+    for _ in range(2 if init_given else 1):
+        # a start that is already stationary gets the trivial problem r = y (solved at once)
+        skip = jax.lax.stop_gradient(_stationary_at(q, s, m, x, scale, atol))
+        y, converged, n = _run(residual, y0, (skip, s, to_matrix(q) @ low, x.T), solver, rtol, atol, max_steps)
+        q, s = _chart_quat(y[:3], q), s * jnp.exp(y[3]) if scale else s
+        converged = converged | _stationary_at(q, s, jax.lax.stop_gradient(m), x, scale, atol)
+        steps = steps + n
+    q, s = _newton_step(q, s, m, scale, converged)
+    return q, s, converged, steps
 
 
 def covariance_one(q, t, s, source, target, w, *, translation, scale):
