@@ -79,25 +79,16 @@ def test_iterative_solvers_agree_with_closed_form(x64, solver):
     # the closed-form start, and a start 60° away from it
     start = jq.multiply(jq.from_axis_angle(jnp.array([1.0, 1.0, 0.0]), jnp.array([0.0, 0.0, 1.0, 1.0])), closed.quaternion)
     it = jq.fit.pose(src, tgt, scale=True, solver=solver, init=start, max_steps=200)
-    # least-squares solvers reach 1e-10 rad; minimisers (BFGS, L-BFGS) see only the objective,
-    # whose rounding (1e-16 relative) limits the argument to ~sqrt of that on a noisy problem
-    minimiser = solver in ("bfgs", "jaxopt-lbfgs")
-    # On the noisy problems a solver can stall at that rounding floor without meeting its own
-    # stopping test: `converged` is then conservative (False with an answer 5e-12 rad from the
-    # optimum, seen for BFGS and jaxopt LM, depending on the last bits of the start). It must be
-    # True on the noise-free problems; the accuracy below is required of all four.
+    # On the noisy problems a solver can stall at the rounding floor of its objective without
+    # meeting its own stopping test; `converged` must be True at least on the noise-free ones.
     assert np.all(np.asarray(it.converged)[:2])
-    # Dogleg and Levenberg–Marquardt from the 60° start can stop short of the optimum: their
-    # step-acceptance test compares the predicted drop in ½‖r‖² (2.9e-17 on the noisy problem)
-    # with that sum's own rounding (eps·½‖r‖² = 2.2e-17), rejects steps at random and stalls —
-    # measured 1-2e-10 rad (Dogleg) and 8.5e-10 rad (LM under vmap, with jax 0.10.2 / optimistix
-    # 0.1.0 / lineax 0.1.1; 1.7e-15 without vmap). A Gauss–Newton polish fixes it but its
-    # rank-revealing (SVD) solve deadlocked the 4-host-device sharding check: an open item.
-    trust_region = solver in ("dogleg", "levenberg-marquardt")
-    bound = 2e-9 if minimiser else (1e-9 if trust_region else 1e-10)
-    assert float(jnp.max(jq.angle_between(it.quaternion, closed.quaternion))) < bound
-    assert_close(it.translation, closed.translation, 1e-8)
-    assert_close(it.scale, closed.scale, 1e-9 if minimiser else 1e-10)
+    # Least squares iterate on 9 residuals from the moments and end with one Newton step on
+    # the exact objective (measured, jax 0.10.2 / optimistix 0.1.0: LM alone reaches 4e-16 rad
+    # here, Dogleg alone 1.1e-10 and BFGS 6e-10 on one noisy problem, every solver 5e-16 with
+    # the step). Before, per-point residuals under vmap stalled LM at 8.5e-10 rad.
+    assert float(jnp.max(jq.angle_between(it.quaternion, closed.quaternion))) < 1e-10
+    assert_close(it.translation, closed.translation, 1e-10)
+    assert_close(it.scale, closed.scale, 1e-10)
 
 
 def test_zero_weights_drop_points_so_batches_can_be_padded(dtype):
@@ -203,6 +194,40 @@ def test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap(x64, s
         it = jax.jit(jax.jacrev(_fit_outputs(solver), argnums=(0, 1, 2)))(src, tgt, w)
     for a, b in zip(jax.tree_util.tree_leaves(it), jax.tree_util.tree_leaves(closed)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-7, rtol=1e-6)
+
+
+def test_iterative_gradients_on_noise_free_padded_isotropic_data_equal_closed_form(x64):
+    # The iterative fits differentiate by one Newton step on the moments (no factorisation): on
+    # noise-free data (a rank-deficient joint scatter), with zero-weight padding and an isotropic
+    # cloud (repeated scatter eigenvalues) both modes must be finite and equal the closed form's
+    # (itself checked against finite differences above).
+    cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    src = jnp.asarray(np.concatenate([cube, [[5.0, -3.0, 2.0], [0.0, 0.0, 0.0]]]))
+    w = jnp.asarray(np.r_[np.ones(8), 0.0, 0.0])
+    q = jq.from_axis_angle(jnp.array([0.2, 0.3, 0.9]), 0.8)
+    tgt = 1.5 * jq.rotate(q, src) + jnp.array([[0.3, -0.2, 1.0]])
+    for kind, opts in (("rotation", {}), ("pose", {"scale": True})):
+        fit = getattr(jq.fit, kind)
+        out = lambda t, solver: jnp.concatenate([(r := fit(src, t, w, solver=solver, **opts)).quaternion,  # noqa: E731
+                                                 r.translation, r.scale[None]])
+        closed = jax.jacfwd(lambda t: out(t, "closed"))(tgt)
+        for jac in (jax.jacfwd, jax.jacrev):
+            got = jac(lambda t: out(t, "levenberg-marquardt"))(tgt)
+            assert np.all(np.isfinite(np.asarray(got))), (kind, jac)
+            np.testing.assert_allclose(np.asarray(got), np.asarray(closed), atol=1e-9, err_msg=f"{kind} {jac.__name__}")
+
+
+def test_iterative_fit_from_the_closed_form_takes_one_solve_of_few_steps(x64):
+    # Regression: from the closed form (the optimum) the trust-region solvers rejected
+    # rounding-level steps until max_steps on some problems, and under vmap every problem then ran
+    # 100 steps; the start was also solved twice (a restart). Now one solve, which confirms the
+    # stationary start at once.
+    rng = np.random.default_rng(11)
+    src, tgt, _ = _problem(rng, b=(64,), m=30, noise=0.3, scale=1.3)
+    for solver in ("levenberg-marquardt", "dogleg"):
+        res = jq.fit.pose(src, tgt, solver=solver)
+        assert np.all(np.asarray(res.converged))
+        assert int(np.max(np.asarray(res.steps))) <= 2, (solver, np.asarray(res.steps))
 
 
 def test_unconverged_iterative_fit_is_reported(x64):
