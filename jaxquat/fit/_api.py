@@ -200,7 +200,10 @@ _COMMON_DOC = """
             (`"levenberg-marquardt"`, `"gauss-newton"`, `"dogleg"`, `"bfgs"`, or any optimistix
             least-squares solver or minimiser instance), or a jaxopt one (`"jaxopt-gauss-newton"`,
             `"jaxopt-levenberg-marquardt"`, `"jaxopt-lbfgs"`). Iterative solvers work in a 3D
-            tangent chart (`q = exp(δ/2) q̂`) and start from the closed form (or `init`).
+            tangent chart and start from the closed form (or `init`). Least squares (no
+            `loss`) iterates on 9 residuals built from the weighted moments (the same
+            minimiser as the per-point problem, O(1) work per step) and ends with one Newton
+            step on the exact objective (a polish, and the implicit derivative).
         loss: None (least squares) or a robust loss `"huber"`, `"cauchy"`, `"geman-mcclure"`
             with scale `loss_scale` (residual length where points start to count less).
             Closed form: `irls_steps` rounds of reweighting; iterative: robust residuals.
@@ -221,8 +224,8 @@ _COMMON_DOC = """
         float16/bfloat16 inputs are fitted in float32 and rounded back. `converged` is False
         wherever an output is NaN, for every solver. Differentiable with
         respect to source, target and weights: the closed form through its top eigenpair, the
-        iterative solvers by implicit differentiation at the optimum (correct only where
-        `converged`).
+        iterative solvers by implicit differentiation at the optimum (least squares: one
+        Newton step on the moments, forward and reverse mode; correct only where `converged`).
 """
 
 
