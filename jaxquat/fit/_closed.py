@@ -52,6 +52,20 @@ def _sums(xs):
     `lax.reduce` with several operands has no derivative rule, so the tangent is plain
     `jnp.sum` of the tangents (linear: forward, reverse and higher derivatives all work).
     """
+    m = xs[0].shape[-1]
+    if m < 2 * _BLOCK:
+        return _variadic_sum(xs)
+    # two levels (blocks of _BLOCK points, then the blocks, then the tail): the rounding error
+    # grows like (M/_BLOCK + _BLOCK) eps instead of M eps (float32, 10⁵ far-apart points)
+    n = m // _BLOCK
+    inner = _variadic_sum([x[..., :n * _BLOCK].reshape(x.shape[:-1] + (n, _BLOCK)) for x in xs])
+    return [a + b for a, b in zip(_variadic_sum(inner), _variadic_sum([x[..., n * _BLOCK:] for x in xs]))]
+
+
+_BLOCK = 128
+
+
+def _variadic_sum(xs):
     zeros = tuple(jnp.zeros((), x.dtype) for x in xs)
     return list(jax.lax.reduce(tuple(xs), zeros, lambda u, v: tuple(x + y for x, y in zip(u, v)), (xs[0].ndim - 1,)))
 
