@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg
 import optimistix as optx
 
-from .._algebra import multiply, rotate
+from .._algebra import multiply
 from .._eig import psd_factor_solve, psd_solve
 from .._matrix import to_matrix
 from .._rotvec import from_rotvec
