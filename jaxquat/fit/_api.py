@@ -101,7 +101,7 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
         init = _start(f"fit.{fn}", init, source.shape[:-2], work)
     result = _solve(source, target, w, translation=translation, scale=scale, solver=solver, loss=loss,
                     loss_scale=jnp.asarray(loss_scale, work), irls_steps=irls_steps, init=init, max_steps=max_steps,
-                    rtol=rtol, atol=atol, covariance=covariance)
+                    rtol=rtol, atol=atol, covariance=covariance, weighted=weights is not None)
     if residuals:  # from the inputs as given: a NaN-padded row shows NaN here, never a made-up value
         q, t, s = (x.astype(dtype) for x in result[:3])
         result = result + (_closed.residuals(q, t, s, *raw),)
@@ -120,7 +120,7 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
 
 
 def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, irls_steps, init, max_steps,
-           rtol, atol, covariance):
+           rtol, atol, covariance, weighted=True):
     """The fit on clean inputs in the working dtype: (q, t, s, rms, converged, degenerate, steps, cov)."""
     dtype = source.dtype
     rtol = _default_tol(dtype) if rtol is None else rtol
@@ -152,7 +152,10 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
     wsum = jnp.sum(w, axis=-1)
     rms = jnp.sqrt(jnp.sum(w * jnp.sum(r * r, axis=-1), axis=-1) / jnp.where(wsum > 0, wsum, 1.0))
     # Invalid options or data that could not raise (traced): negative weights, loss_scale <= 0 or NaN.
-    invalid = jnp.any(w < 0, axis=-1) | ~(loss_scale > 0)
+    # Without weights, `w` is a constant of ones and XLA constant-folds `any(w < 0)` over the whole
+    # batch at compile time (1.4 s at 10⁴ × 100, 6.5 s at 10⁵): skip the test it cannot fail.
+    negative = jnp.any(w < 0, axis=-1) if weighted else jnp.zeros(w.shape[:-1], bool)
+    invalid = negative | ~(loss_scale > 0)
     nan = lambda x: jnp.where(invalid.reshape(invalid.shape + (1,) * (x.ndim - invalid.ndim)), jnp.nan, x)  # noqa: E731
     q, t, s, rms = nan(q), nan(t), nan(s), nan(rms)
     cov = None
