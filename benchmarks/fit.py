@@ -30,7 +30,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from _harness import fmt_ms, machine, median_seconds, print_table, time_jax  # noqa: E402
+from _harness import fmt_ms, host_peers_skipped, machine, median_seconds, print_table, time_jax  # noqa: E402
 
 import jaxquat as jq  # noqa: E402
 
@@ -89,7 +89,7 @@ def closed_row(src, tgt, q_true, budget, roma, torch):
             cells[name], _ = median_seconds(lambda: roma.rigid_points_registration(ts, tt), budget=budget)
             rr = roma.rigid_points_registration(ts, tt)[0].numpy()
             errs[name] = np.median(angle_errors(jq.from_matrix(jnp.asarray(rr, jnp.float64)), q_true))
-    if len(src) <= 10_000:
+    if len(src) <= 10_000 and not host_peers_skipped():
         from scipy.spatial.transform import Rotation
 
         def scipy_loop():  # align_vectors has no translation: centre first
@@ -140,7 +140,7 @@ def compile_times(dtype, solvers):
 
 
 def run(batches, points, dtypes, budget, solvers, iterative_max_points):
-    roma, torch = _roma()
+    roma, torch = (None, None) if host_peers_skipped() else _roma()
     closed_rows, iter_rows = [], []
     for dtype in dtypes:
         for b in batches:

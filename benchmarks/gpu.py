@@ -26,7 +26,7 @@ HERE = Path(__file__).resolve().parent
 # (script, arguments, seconds allowed): sizes where a device is busy enough to be measured
 TABLES = [
     ("primitives.py", ["--sizes", "1000000", "10000000", "--dtypes", "float32", "float64"], 75),
-    ("gradients.py", ["--sizes", "1000000", "10000000"], 50),
+    ("gradients.py", ["--sizes", "1000000,10000000", "--repeats", "7"], 50),
     ("conversions.py", ["--sizes", "1000000", "--dtypes", "float32", "float64"], 40),
     ("poses.py", ["--sizes", "1000000", "--dtypes", "float32", "float64"], 30),
     ("fit.py", ["--batches", "10000", "--points", "100", "1000", "--dtypes", "float32", "float64"], 60),
