@@ -133,7 +133,8 @@ def _dispatch(fn, signed_r2, t):
     """
     if not fast_sincos(t.dtype):
         return fn(functools.partial(_weights_closed, sincos_xla), signed_r2, t)
-    code = jnp.max(jnp.where((t >= 0) & (t <= 1), 0, jnp.where(_reach(t) < SINCOS_LIMIT, 1, 2)))
+    # initial=0: an empty batch (no t at all) takes the interpolating path instead of raising
+    code = jnp.max(jnp.where((t >= 0) & (t <= 1), 0, jnp.where(_reach(t) < SINCOS_LIMIT, 1, 2)), initial=0)
     paths = (_weights_interpolating, functools.partial(_weights_closed, sincos_poly),
              functools.partial(_weights_closed, sincos_xla))
     return lax.switch(code, [functools.partial(fn, w) for w in paths], signed_r2, t)

@@ -106,3 +106,13 @@ def test_slerp_interpolating_polynomial_path_against_mpmath():
 def test_slerp_extrapolating_path_against_mpmath():
     # some t outside [0, 1]: the closed form on the polynomial sine (same bound)
     assert _slerp_errors_in_eps(np.array([-1.0, -0.25, 0.4, 1.3, 2.5])) <= 4.0
+
+
+def test_empty_batches_pass_through_the_kernels(dtype):
+    # Regression: slerp's path choice reduced over t with `max`, which has no identity: an empty
+    # batch raised "zero-size array to reduction operation max".
+    q = jnp.zeros((0, 4), dtype)
+    assert jq.slerp(q, q, jnp.zeros(0, dtype)).shape == (0, 4)
+    assert jq.slerp(q, q, jnp.zeros(0, dtype), method="algebraic").shape == (0, 4)
+    assert jq.exp(q).shape == (0, 4) and jq.from_rotvec(jnp.zeros((0, 3), dtype)).shape == (0, 4)
+    assert jq.power(q, 0.5).shape == (0, 4) and jq.pose.exp(jnp.zeros((0, 6), dtype)).shape == (0, 7)
