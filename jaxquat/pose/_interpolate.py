@@ -6,7 +6,7 @@ import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
 from .._checks import check_increasing, increasing
-from .._interpolate import _segments
+from .._interpolate import _segments, _times_check
 from .._public import public
 from .._shapes import as_floats, check_last, prepare
 from .._slerp import slerp
@@ -72,11 +72,7 @@ def interpolate(a: ArrayLike, b: ArrayLike, t: ArrayLike, *, method: str = "scre
     return _interpolate(a, b, t, method)
 
 
-def _check_times(times, *args, **kwargs):
-    check_increasing("pose.resample", "times", times)  # concrete times; traced ones give NaN below
-
-
-@public(static=("method", "outside"), check=_check_times)
+@public(static=("method", "outside"), check=_times_check("pose.resample"))
 def resample(
     times: ArrayLike,
     poses: ArrayLike,
