@@ -171,7 +171,7 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
 
 def _rotate_with(q, v, split):
     if split:  # one fused loop (see rescale_split)
-        (w, *u), for_norm, _ = rescale_split(*C.unstack(q))
+        (w, *u), for_norm, _, _ = rescale_split(*C.unstack(q))
     else:
         w, *u, _ = rescale(*C.unstack(q))
         for_norm = (w, *u)
@@ -189,10 +189,19 @@ def _rotate(q, v):
 
 @_rotate.defjvp
 def _rotate_jvp(primals, tangents):
-    # the derivative of the one-copy kernel (as to_matrix's rule): autodiff through the two
-    # copies of rescale_split ran rotate's gradient ~1.4x slower than before the split
-    _, dout = jax.jvp(lambda q, v: _rotate_with(q, v, split=False), primals, tangents)
-    return _rotate(*primals), dout
+    # d(R v) = R dv + ω × (R v), with ω the spatial angular velocity of q/‖q‖ along dq: a few
+    # tangent-linear products on the rescaled components (both copies, so XLA keeps each pass one
+    # loop). Autodiff through the kernel ran the gradient 1.4x slower (benchmarks/gradients.py)
+    (q, v), (dq, dv) = primals, tangents
+    out = _rotate(q, v)
+    (w, *u), for_norm, _, scale = rescale_split(*C.unstack(q))
+    s = 2.0 / C.sumsq(*for_norm)
+    dw, *du = (c * scale for c in C.tangent_components(dq))
+    dv = C.tangent_components(dv)
+    t = tuple(s * c for c in C.cross(u, dv))
+    rotated_dv = (dvi + w * ti + ci for dvi, ti, ci in zip(dv, t, C.cross(u, t)))
+    spin = C.cross(C.angular_velocity(w, u, dw, du, s), C.unstack(out))
+    return out, C.stack(*(a + b for a, b in zip(rotated_dv, spin)))
 
 
 def _rotate_by_one(q, v):

@@ -127,3 +127,24 @@ def sumsq(*components):
     for c in components[1:]:
         out = out + c * c
     return out
+
+
+def tangent_components(tangent):
+    """A tangent's components, for derivative rules: one `split`, not `unstack`'s `moveaxis`.
+
+    Reverse mode transposes the split into one concatenate that writes the cotangent in the
+    row layout; the transposed `moveaxis` wrote it column-major and added a transposing copy
+    (rotate's gradient ran 2.4x slower that way; strided slices, which transpose into pads
+    summed, 5x).
+    """
+    return tuple(c[..., 0] for c in jnp.split(tangent, tangent.shape[-1], axis=-1))
+
+
+def angular_velocity(w, u, dw, du, s):
+    """`ω = 2 vec(dq q*)/‖q‖² = s (w du − dw u + u × du)` with `s = 2/‖q‖²`.
+
+    The spatial angular velocity of `q/‖q‖` along `dq`: `d/dt R(q/‖q‖) = [ω]× R` (the radial
+    part of `dq` drops out). Pass `q` and `dq` rescaled by the same power of two
+    (`_safe.rescale_split`): `2/‖q‖²` itself underflows float32 for ‖q‖ > 1.8e19.
+    """
+    return tuple(s * (w * dui - dw * ui + ci) for ui, dui, ci in zip(u, du, cross(u, du)))

@@ -44,18 +44,22 @@ def _matrix_of(c, for_norm=None):
 
 @jax.custom_jvp
 def _to_matrix(q):
-    c, for_norm, _ = rescale_split(*C.unstack(q))  # one fused loop (see rescale_split)
+    c, for_norm, _, _ = rescale_split(*C.unstack(q))  # one fused loop (see rescale_split)
     return _matrix_of(c, for_norm)
 
 
 @_to_matrix.defjvp
 def _to_matrix_jvp(primals, tangents):
-    # the same function with one copy of the scaled components (`rescale`): autodiff of the
-    # split copies ran the gradient ~1.2x slower, and the forward's one-loop layout does not
-    # matter once the cotangent pass dominates
+    # dR = [ω]× R, with ω the spatial angular velocity of q/‖q‖ along dq (as rotate's rule);
+    # autodiff through the kernel ran the gradient ~4x its forward
     (q,), (dq,) = primals, tangents
-    _, dm = jax.jvp(lambda q: _matrix_of(rescale(*C.unstack(q))[:-1]), (q,), (dq,))
-    return _to_matrix(q), dm
+    (w, *u), for_norm, _, scale = rescale_split(*C.unstack(q))
+    s = 2.0 / C.sumsq(*for_norm)
+    dw, *du = (c * scale for c in C.tangent_components(dq))
+    omega = C.angular_velocity(w, u, dw, du, s)
+    rows = C.matrix_entries(w, *u, for_norm=for_norm)
+    columns = [C.cross(omega, [rows[i][j] for i in range(3)]) for j in range(3)]
+    return _to_matrix(q), jnp.stack([C.stack(*(columns[j][i] for j in range(3))) for i in range(3)], axis=-2)
 
 
 def _entries(m):

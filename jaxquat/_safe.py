@@ -353,7 +353,7 @@ def rescale_split(*components):
     two, a constant for autodiff, NaN propagating), so the results are bit-identical to it.
 
     Returns:
-        `(tuple of components · 2^-k, a second tuple of the same values, 2^k)`.
+        `(tuple of components · 2^-k, a second tuple of the same values, 2^k, 2^-k)`.
     """
     info = jnp.finfo(components[0].dtype)
     bits = lax.bitcast_convert_type(
@@ -363,7 +363,7 @@ def rescale_split(*components):
     bias = (1 << (info.bits - info.nmant - 2)) - 1
     exponent = jnp.minimum((bits >> info.nmant) & (2 * bias + 1), 2 * bias - 1)  # as `_scale_from_bits`, unshifted
     scale_b = lax.bitcast_convert_type((2 * bias - exponent) << info.nmant, info.dtype)
-    return tuple(c * scale for c in components), tuple(c * scale_b for c in components), unscale
+    return tuple(c * scale for c in components), tuple(c * scale_b for c in components), unscale, scale
 
 
 # --- float32 atan2(n, w) / n without atan2 ------------------------------------------------------
