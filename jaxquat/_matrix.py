@@ -14,7 +14,7 @@ from ._algebra import Quat
 from ._eig import top_eigh
 from ._procrustes import horn_matrix
 from ._public import public
-from ._safe import power_of_two_scale, rescale, rescale_split
+from ._safe import power_of_two_scale, rescale_split
 from ._shapes import prepare, quats
 
 Matrix = Float[Array, "*batch 3 3"]
