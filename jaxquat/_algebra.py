@@ -169,22 +169,14 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Vec3:
     return _rotate(q, v)
 
 
-def _rotate_with(q, v, split):
-    if split:  # one fused loop (see rescale_split)
-        (w, *u), for_norm, _, _ = rescale_split(*C.unstack(q))
-    else:
-        w, *u, _ = rescale(*C.unstack(q))
-        for_norm = (w, *u)
+@jax.custom_jvp
+def _rotate(q, v):
+    (w, *u), for_norm, _, _ = rescale_split(*C.unstack(q))  # one fused loop (see rescale_split)
     p = C.unstack(v)
     scale = 2.0 / C.sumsq(*for_norm)
     t = tuple(scale * c for c in C.cross(u, p))
     ut = C.cross(u, t)
     return C.stack(*(pi + w * ti + ci for pi, ti, ci in zip(p, t, ut)))
-
-
-@jax.custom_jvp
-def _rotate(q, v):
-    return _rotate_with(q, v, split=True)
 
 
 @_rotate.defjvp
