@@ -60,6 +60,14 @@ OPS = {
     "grad losses.chordal": (lambda jq: _grad(jq.losses.chordal), "q0 q1 w"),
     "grad to_matrix": (lambda jq: _grad(jq.to_matrix), "q0 w33"),
     "grad from_matrix": (lambda jq: _grad(jq.from_matrix), "m w4"),
+    "grad multiply": (lambda jq: _grad(jq.multiply), "q0 q1 w4"),
+    "grad angle_between": (lambda jq: _grad(jq.angle_between), "q0 q1 w"),
+    "grad losses.geodesic": (lambda jq: _grad(jq.losses.geodesic), "q0 q1 w"),
+    "grad log": (lambda jq: _grad(jq.log), "q0 w4"),
+    "grad exp": (lambda jq: _grad(jq.exp), "q0 w4"),
+    "grad power": (lambda jq: _grad(jq.power), "q0 t w4"),
+    "grad to_rotvec": (lambda jq: _grad(jq.to_rotvec), "q0 w3"),
+    "grad slerp": (lambda jq: _grad(jq.slerp), "q0 q1 t w4"),
 }
 
 
