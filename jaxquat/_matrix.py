@@ -10,7 +10,7 @@ from jax import lax
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
-from ._algebra import Quat
+from ._algebra import Quat, multiply
 from ._eig import top_eigh
 from ._procrustes import horn_matrix
 from ._public import public
@@ -137,40 +137,42 @@ def _rescaled(m):
     return m * scale[..., None, None], unscale
 
 
-def _newton_schulz(x):
-    """One Newton–Schulz step `X (3I − XᵀX) / 2` towards the polar factor of `X`.
+def _polar_jvp(q, m, dm):
+    """`dq = ½ q [0, ω]` for `q` the quaternion of the polar factor `U` of `m = U P`.
 
-    It commutes with the polar decomposition `X = U S` (`U f(S)`, `f(S) = S (3I − S²)/2`) and
-    `f(S) − I = O((S − I)²)`: two steps leave `U` up to `O(‖S − I‖⁴)`.
+    `dU = U [ω]×` with `P [ω]× + [ω]× P = Uᵀ dm − dmᵀ U`, which for a symmetric 3×3 `P` reads
+    `(tr P · I − P) ω = vee(Uᵀ dm − dmᵀ U)`: one 3×3 solve per matrix (`_symmetric_inverse`, finite
+    where `m` is singular), in components. On a rotation `P = I` and `ω = ½ vee(Uᵀ dm − dmᵀ U)`.
+    `from_matrix`'s derivative rule: it replaced autodiff of Shepperd after two Newton–Schulz
+    steps (batched 3×3 products), and of the eigen-solver off SO(3); the gradient ran ~57x the
+    forward. Exact at every order (it is differentiated again for Hessians).
     """
-    eye = jnp.broadcast_to(jnp.eye(3, dtype=x.dtype), x.shape)
-    return 0.5 * x @ (3.0 * eye - jnp.swapaxes(x, -1, -2) @ x)
+    scale, _ = power_of_two_scale(jnp.max(jnp.abs(m), axis=(-2, -1)))  # ω is invariant to it
+    u = C.matrix_entries(*C.unstack(q))
+    mc = [[m[..., i, j] * scale for j in range(3)] for i in range(3)]
+    dmc = [c * scale for c in C.tangent_components(dm.reshape(*dm.shape[:-2], 9))]
+    b = [[sum(u[k][i] * dmc[3 * k + j] for k in range(3)) for j in range(3)] for i in range(3)]  # Uᵀ dm
+    p = [[sum(u[k][i] * mc[k][j] for k in range(3)) for j in range(3)] for i in range(3)]  # Uᵀ m
+    sym = [[0.5 * (p[i][j] + p[j][i]) for j in range(3)] for i in range(3)]
+    trace = sym[0][0] + sym[1][1] + sym[2][2]
+    g = [[(trace if i == j else 0.0) - sym[i][j] for j in range(3)] for i in range(3)]
+    g_inv = _symmetric_inverse(g)
+    a = [b[2][1] - b[1][2], b[0][2] - b[2][0], b[1][0] - b[0][1]]
+    omega = [sum(g_inv[i][j] * a[j] for j in range(3)) for i in range(3)]
+    return 0.5 * multiply(q, C.stack(jnp.zeros_like(omega[0]), *omega))
 
 
-@jax.custom_jvp
-def _from_rotation(m, scale):
-    """Shepperd on a rotation matrix, with the derivatives of the nearest-rotation map.
+def _symmetric_inverse(g):
+    """`g⁻¹` for a symmetric positive semi-definite 3×3 `g` (nested lists of entries), by the adjugate.
 
-    Shepperd's formula is exact on SO(3) but, extended off it, is not the nearest rotation:
-    its derivative in directions leaving SO(3) differs from the projection's, which is what
-    `from_matrix` computes everywhere. The derivative rule differentiates
-    `Shepperd(NS(NS(m)))` instead (two Newton–Schulz steps): it agrees with
-    `Shepperd(polar factor of m)` to `O(‖m − R‖⁴)` near a rotation `R`, so its first and second
-    derivatives (the rule is differentiated again for Hessians) are the projection's, at the
-    cost of a few 3×3 products and only when differentiating; the value stays Shepperd's.
-    `scale` is Shepperd's per-row scale (`_shepperd_scale`, a function of `m` that the rule's
-    derivative already accounts for: pass it through `stop_gradient`).
+    0 where `det g ≤ 0` (`m` of rank ≤ 1: the polar factor is not unique), so it stays finite.
     """
-    return _shepperd(m, scale)
-
-
-@_from_rotation.defjvp
-def _from_rotation_jvp(primals, tangents):
-    (m, scale), (dm, _) = primals, tangents
-    q = _from_rotation(m, scale)
-    qp, dq = jax.jvp(lambda x: _shepperd(_newton_schulz(_newton_schulz(x))), (m,), (dm,))
-    same = jnp.sum(q * qp, axis=-1, keepdims=True) >= 0  # the sign at w = 0 is the only freedom
-    return q, jnp.where(same, dq, -dq)
+    i1, i2 = (1, 2, 0), (2, 0, 1)  # cofactors (= the adjugate, g being symmetric)
+    adj = [[g[i1[i]][i1[j]] * g[i2[i]][i2[j]] - g[i1[i]][i2[j]] * g[i2[i]][i1[j]] for j in range(3)] for i in range(3)]
+    det = g[0][0] * adj[0][0] + g[0][1] * adj[0][1] + g[0][2] * adj[0][2]
+    ok = det > 0
+    inv_det = jnp.where(ok, 1.0 / jnp.where(ok, det, 1.0), 0.0)
+    return [[inv_det * adj[i][j] for j in range(3)] for i in range(3)]
 
 
 def _det(m):
@@ -225,8 +227,8 @@ def from_matrix(m: ArrayLike) -> Quat:
     return _from_matrix(prepare("from_matrix", m=(m, (3, 3))))
 
 
-@jax.jit
-def _from_matrix(m):
+@jax.custom_jvp
+def _from_matrix_rule(m):
     # One pass over the matrices computes Shepperd's per-row scale and the orthogonality test,
     # folded into it as NaN; the batch test then reads only the scales, and the fast branch
     # multiplies the chosen candidate by them (a separate test pass cost as much as Shepperd).
@@ -234,7 +236,24 @@ def _from_matrix(m):
 
     def general(m, scale):
         ok = ~jnp.isnan(scale)
-        q = jnp.where(ok[..., None], _from_rotation(m, scale), nearest_quaternion(m))
+        q = jnp.where(ok[..., None], _shepperd(m, jnp.where(ok, scale, 1.0)), nearest_quaternion(m))
         return jnp.where((_det(_rescaled(m)[0]) > 0)[..., None], q, jnp.nan)  # det(1e-30 R) underflows
 
-    return lax.cond(jnp.all(~jnp.isnan(scale)), _from_rotation, general, m, scale)
+    return lax.cond(jnp.all(~jnp.isnan(scale)), _shepperd, general, m, scale)
+
+
+@_from_matrix_rule.defjvp
+def _from_matrix_jvp(primals, tangents):
+    # Both branches return the polar factor's quaternion, so one rule serves both, and the
+    # `lax.cond` is never differentiated: its linearisation carried every residual of the
+    # eigen-solver branch (~80 arrays per matrix, written as zeros on the Shepperd branch).
+    # Where the output is NaN (det <= 0) the tangent is 0, from a finite stand-in for q, so a
+    # zero cotangent there stays 0 in reverse mode.
+    (m,), (dm,) = primals, tangents
+    q = _from_matrix_rule(m)
+    defined = jnp.all(jnp.isfinite(q), axis=-1, keepdims=True)
+    stand_in = jnp.where(defined, q, jnp.asarray([1.0, 0.0, 0.0, 0.0], q.dtype))
+    return q, jnp.where(defined, _polar_jvp(stand_in, m, dm), 0.0)
+
+
+_from_matrix = jax.jit(_from_matrix_rule)
