@@ -61,6 +61,30 @@ def test_from_matrix_gradient_along_a_rotation_path_is_the_true_derivative(x64):
         assert_close(jax.jacfwd(path)(theta), jax.jacfwd(direct)(theta), 1e-9)
 
 
+def test_from_matrix_derivatives_equal_the_eigen_solvers_on_and_off_so3(x64):
+    # from_matrix's rule (the polar factor's derivative) against autodiff through a different
+    # algorithm for the same map: the top eigenvector of Horn's matrix (nearest_quaternion)
+    from jaxquat._matrix import nearest_quaternion
+
+    rng = np.random.default_rng(3)
+    rotations = jq.to_matrix(jnp.asarray(random_quats(rng, 4)))
+    off = rotations * rng.uniform(0.5, 2.0, (4, 1, 1)) + 0.1 * rng.normal(size=(4, 3, 3))  # det > 0 here
+    for m in (rotations, off):
+        assert np.all(np.linalg.det(np.asarray(m)) > 0)
+        mine, eig = (jax.vmap(jax.jacfwd(f))(m) for f in (jq.from_matrix, nearest_quaternion))
+        assert_close(mine, eig, 1e-12)
+        h_mine, h_eig = (jax.hessian(lambda x, f=f: f(x)[1])(m[0]) for f in (jq.from_matrix, nearest_quaternion))
+        assert_close(h_mine, h_eig, 1e-10)
+
+
+def test_from_matrix_gradient_is_finite_beside_a_reflection_masked_out(x64):
+    # a det <= 0 row gives NaN, and a zero cotangent there must not turn into 0 · NaN
+    m = jnp.stack([jq.to_matrix(jq.from_axis_angle(jnp.array([0.0, 0.6, 0.8]), 0.4)), jnp.diag(jnp.array([1.0, 1.0, -1.0]))])
+    grad = jax.grad(lambda m: jnp.sum(jnp.where(jnp.arange(2)[:, None] == 0, jq.from_matrix(m), 0.0)))(m)
+    assert np.all(np.isfinite(np.asarray(grad))) and np.all(np.asarray(grad[1]) == 0)
+    assert np.any(np.asarray(grad[0]) != 0)
+
+
 def test_rotvec_matches_scipy(dtype):
     qs = np.concatenate([Q, _near_pi_and_identity()])
     out = jq.to_rotvec(jnp.asarray(qs, dtype))
