@@ -10,8 +10,9 @@ B independent problems of M points each (rotation + translation, noise 0.01). Th
    the truth; roma (PyTorch) with 1 thread and with all threads.
 2. Iterative solvers (`fit.pose(..., solver=...)`), from the closed form (the default start:
    it is the optimum) and from a start 0.5 rad away (`init=`, where they really iterate):
-   ms per call, the ratio to the closed form, steps per problem (min/median/max: under `vmap`
-   every problem runs as many steps as the slowest) and ms per step, (call − closed) / max steps.
+   ms per call and the ratio to the closed form with the same outputs (the quaternion alone,
+   and the whole `FitResult`), steps per problem (min/median/max: under `vmap` every problem
+   runs as many steps as the slowest) and ms per step, (call − closed) / max steps.
 3. Compile time: the first call (trace + compile) of each fit and of `jax.grad` through a
    Levenberg–Marquardt fit. In one process, jaxquat's own jitted helpers (the Jacobi
    eigensolver) are traced once and reused; run `--compile-only` in a fresh process for
@@ -100,9 +101,14 @@ def closed_row(src, tgt, q_true, budget, roma, torch):
     return cells, errs
 
 
-def iterative_rows(src, tgt, solvers, budget, closed_s):
+def iterative_rows(src, tgt, solvers, budget, closed_q_s):
+    """One row per solver and start. Each ratio compares like with like: `× closed` times the
+    quaternion alone for both (as the closed-form table does), `× closed, full` the whole
+    `FitResult` for both (rms, converged, … cost a pass over the points of their own; an earlier
+    version divided the full iterative result by the quaternion-only closed form)."""
     js, jt = jnp.asarray(src), jnp.asarray(tgt)
     closed = jax.jit(jq.fit.pose)(js, jt)
+    closed_full_s, _ = time_jax(jq.fit.pose, js, jt, budget=budget)
     off = jq.multiply(jq.from_axis_angle(jnp.asarray([1.0, 1.0, 0.0], js.dtype), jnp.asarray(0.5, js.dtype)),
                       closed.quaternion)
     rows = []
@@ -110,14 +116,16 @@ def iterative_rows(src, tgt, solvers, budget, closed_s):
         for start, init in (("closed form", None), ("0.5 rad off", off)):
             fn = lambda a, c, i, solver=solver: jq.fit.pose(a, c, solver=solver, init=i)  # noqa: E731
             run, compile_s = time_jax(fn, js, jt, init, budget=budget)
+            run_q, _ = time_jax(lambda a, c, i, fn=fn: fn(a, c, i).quaternion, js, jt, init, budget=budget)
             res = jax.jit(fn)(js, jt, init)
             steps = np.asarray(res.steps)
             diff = float(jnp.max(jq.angle_between(res.quaternion, closed.quaternion)))
-            per_step = (run - closed_s) / max(int(steps.max()), 1)
-            rows.append([solver, start, fmt_ms(run), f"{run / closed_s:.1f}",
-                         f"{steps.min()}/{np.median(steps):g}/{steps.max()}", f"{per_step * 1e3:.2g}",
-                         f"{np.mean(np.asarray(res.converged)):.3f}", f"{diff:.1e}", f"{compile_s:.1f}"])
-    return rows
+            per_step = (run - closed_full_s) / max(int(steps.max()), 1)
+            rows.append([solver, start, fmt_ms(run_q), f"{run_q / closed_q_s:.1f}", fmt_ms(run),
+                         f"{run / closed_full_s:.1f}", f"{steps.min()}/{np.median(steps):g}/{steps.max()}",
+                         f"{per_step * 1e3:.2g}", f"{np.mean(np.asarray(res.converged)):.3f}", f"{diff:.1e}",
+                         f"{compile_s:.1f}"])
+    return rows, closed_full_s
 
 
 def compile_times(dtype, solvers):
@@ -150,15 +158,18 @@ def run(batches, points, dtypes, budget, solvers, iterative_max_points):
                 closed_rows.append([f"{b}", f"{m}", dtype] + [f"{fmt_ms(cells[k])} ({errs[k]:.1e})" if k in cells else "—"
                                                              for k in CLOSED])
                 if m <= iterative_max_points and solvers:
-                    for row in iterative_rows(src, tgt, solvers, budget, cells["jaxquat closed"]):
-                        iter_rows.append([f"{b}", f"{m}", dtype] + row)
+                    rows, closed_full_s = iterative_rows(src, tgt, solvers, budget, cells["jaxquat closed"])
+                    for row in rows:
+                        iter_rows.append([f"{b}", f"{m}", dtype, fmt_ms(closed_full_s)] + row)
     print(f"\nMachine: {machine()}\n\nClosed forms: median ms per call (median rotation error, rad), B problems × M points:\n")
     print_table(["B", "M", "dtype", *CLOSED], closed_rows)
     if iter_rows:
-        print("\nIterative solvers (fit.pose): ms per call, × the closed form, steps per problem min/median/max, "
-              "ms per step, fraction converged, max angle to the closed form (rad), compile s:\n")
-        print_table(["B", "M", "dtype", "solver", "start", "ms", "× closed", "steps", "ms/step", "converged",
-                     "Δ closed", "compile s"], iter_rows)
+        print("\nIterative solvers (fit.pose): ms per call returning the quaternion and × the closed form's "
+              "(the table above), ms per call returning the whole FitResult and × the closed form's whole "
+              "FitResult (`closed, full`), steps per problem min/median/max, ms per step (full − closed full) / "
+              "max steps, fraction converged, max angle to the closed form (rad), compile s:\n")
+        print_table(["B", "M", "dtype", "closed, full", "solver", "start", "ms", "× closed", "ms, full",
+                     "× closed, full", "steps", "ms/step", "converged", "Δ closed", "compile s"], iter_rows)
 
 
 def main():
