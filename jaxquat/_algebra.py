@@ -186,14 +186,22 @@ def _rotate_jvp(primals, tangents):
     # loop). Autodiff through the kernel ran the gradient 1.4x slower (benchmarks/gradients.py)
     (q, v), (dq, dv) = primals, tangents
     out = _rotate(q, v)
-    (w, *u), for_norm, _, scale = rescale_split(*C.unstack(q))
-    s = 2.0 / C.sumsq(*for_norm)
-    dw, *du = (c * scale for c in C.tangent_components(dq))
+    (w, *u), _, s, omega = spin_of(q, dq)
     dv = C.tangent_components(dv)
     t = tuple(s * c for c in C.cross(u, dv))
     rotated_dv = (dvi + w * ti + ci for dvi, ti, ci in zip(dv, t, C.cross(u, t)))
-    spin = C.cross(C.angular_velocity(w, u, dw, du, s), C.unstack(out))
+    spin = C.cross(omega, C.unstack(out))
     return out, C.stack(*(a + b for a, b in zip(rotated_dv, spin)))
+
+
+def spin_of(q, dq):
+    """`(c, c_norm, 2/‖c‖², ω)` for rotate's and to_matrix's rules: `c`, `c_norm` the two copies
+    of `q`'s rescaled components (`rescale_split`), `ω` the angular velocity of `q/‖q‖` along
+    `dq` (`C.angular_velocity`, with `dq` rescaled by the same power of two)."""
+    c, for_norm, _, scale = rescale_split(*C.unstack(q))
+    s = 2.0 / C.sumsq(*for_norm)
+    dw, *du = (x * scale for x in C.tangent_components(dq))
+    return c, for_norm, s, C.angular_velocity(c[0], c[1:], dw, du, s)
 
 
 def _rotate_by_one(q, v):

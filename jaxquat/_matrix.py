@@ -10,7 +10,7 @@ from jax import lax
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
-from ._algebra import Quat, multiply
+from ._algebra import Quat, spin_of
 from ._eig import top_eigh
 from ._procrustes import horn_matrix
 from ._public import public
@@ -53,11 +53,8 @@ def _to_matrix_jvp(primals, tangents):
     # dR = [ω]× R, with ω the spatial angular velocity of q/‖q‖ along dq (as rotate's rule);
     # autodiff through the kernel ran the gradient ~4x its forward
     (q,), (dq,) = primals, tangents
-    (w, *u), for_norm, _, scale = rescale_split(*C.unstack(q))
-    s = 2.0 / C.sumsq(*for_norm)
-    dw, *du = (c * scale for c in C.tangent_components(dq))
-    omega = C.angular_velocity(w, u, dw, du, s)
-    rows = C.matrix_entries(w, *u, for_norm=for_norm)
+    c, for_norm, _, omega = spin_of(q, dq)
+    rows = C.matrix_entries(*c, for_norm=for_norm)
     columns = [C.cross(omega, [rows[i][j] for i in range(3)]) for j in range(3)]
     return _to_matrix(q), jnp.stack([C.stack(*(columns[j][i] for j in range(3))) for i in range(3)], axis=-2)
 
@@ -159,7 +156,7 @@ def _polar_jvp(q, m, dm):
     g_inv = _symmetric_inverse(g)
     a = [b[2][1] - b[1][2], b[0][2] - b[2][0], b[1][0] - b[0][1]]
     omega = [sum(g_inv[i][j] * a[j] for j in range(3)) for i in range(3)]
-    return 0.5 * multiply(q, C.stack(jnp.zeros_like(omega[0]), *omega))
+    return 0.5 * C.stack(*C.hamilton(C.unstack(q), (0.0, *omega)))
 
 
 def _symmetric_inverse(g):
