@@ -62,7 +62,7 @@ def _shortest_arc(fn, u, v):
     *cu, _ = rescale(*C.unstack(u))
     *cv, _ = rescale(*C.unstack(v))
     k = jnp.sqrt(C.sumsq(*cu) * C.sumsq(*cv))
-    w = k + sum(a * b for a, b in zip(cu, cv))
+    w = k + C.dot(cu, cv)
     axis = C.cross(cu, cv)
     anti = w <= 8 * jnp.finfo(u.dtype).eps * k
     axis = tuple(jnp.where(anti, p, a) for p, a in zip(_perpendicular(cu), axis))

@@ -122,6 +122,14 @@ def cross(a, b):
     return (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
 
 
+def dot(a, b):
+    """Dot product of two component tuples, `Σ aᵢ bᵢ`."""
+    out = a[0] * b[0]
+    for x, y in zip(a[1:], b[1:]):
+        out = out + x * y
+    return out
+
+
 def sumsq(*components):
     out = components[0] * components[0]
     for c in components[1:]:

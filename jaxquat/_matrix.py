@@ -181,7 +181,7 @@ def _is_rotation(m):
     """Per matrix: orthonormal to `64 eps` (`max |MᵀM − I|`) with `det > 0`; False for NaN."""
     cols = [[m[..., i, j] for i in range(3)] for j in range(3)]
     gram = [
-        sum(a * b for a, b in zip(cols[i], cols[j])) - (1.0 if i == j else 0.0) for i in range(3) for j in range(i, 3)
+        C.dot(cols[i], cols[j]) - (1.0 if i == j else 0.0) for i in range(3) for j in range(i, 3)
     ]
     # an elementwise maximum: a reduction over a stack of the six ran as a pass of its own
     dev = functools.reduce(jnp.maximum, [jnp.abs(g) for g in gram])

@@ -171,7 +171,7 @@ def _slerp_weights_jvp(primals, tangents):
 
 def _r2_parts(c0, c1):
     """Flip, `q0 ∓ q1` and `q0 ± q1` components, `r2 = ‖q0 − q1'‖² / ‖q0 + q1'‖²` and `‖q0 + q1'‖²`."""
-    flip = jnp.where(sum(a * b for a, b in zip(c0, c1)) < 0, -1.0, 1.0).astype(c0[0].dtype)
+    flip = jnp.where(C.dot(c0, c1) < 0, -1.0, 1.0).astype(c0[0].dtype)
     d = tuple(a - flip * b for a, b in zip(c0, c1))
     s = tuple(a + flip * b for a, b in zip(c0, c1))
     # A zero endpoint leaves d2 = s2 (ω = π/2) and a finite, wrong result: NaN instead (NaN
@@ -203,8 +203,7 @@ def _signed_r2_jvp(primals, tangents):
     (c0, c1), (dc0, dc1) = primals, tangents
     flip, _, _, r2, s2 = _r2_parts(c0, c1)
     p, m = flip * 2.0 * (1.0 - r2) / s2, 2.0 * (1.0 + r2) / s2
-    dot = lambda x, y: sum(a * b for a, b in zip(x, y))  # noqa: E731
-    return flip * r2, p * (dot(c0, dc0) + dot(c1, dc1)) - m * (dot(c1, dc0) + dot(c0, dc1))
+    return flip * r2, p * (C.dot(c0, dc0) + C.dot(c1, dc1)) - m * (C.dot(c1, dc0) + C.dot(c0, dc1))
 
 
 @public(static=("method",))

@@ -102,10 +102,6 @@ def _sin_sq_half(q, p):
     return _sin_sq_parts(q, p)
 
 
-def _dot(a, b):
-    return functools.reduce(jnp.add, [x * y for x, y in zip(a, b)])
-
-
 @_sin_sq_half.defjvp
 def _sin_sq_half_jvp(primals, tangents):
     """`s = 1 − ⟨q, p⟩²/(‖q‖²‖p‖²)`: with `d = q − c p` (`c = sign⟨q, p⟩`) and `g = 2⟨q, p⟩/(‖q‖²‖p‖²)`,
@@ -123,13 +119,13 @@ def _sin_sq_half_jvp(primals, tangents):
     qr, pr = C.unstack(q), C.unstack(p)
     (sq, uq), (sp, up) = (power_of_two_scale(functools.reduce(jnp.maximum, [jnp.abs(x) for x in r])) for r in (qr, pr))
     qc, pc = [x * sq for x in qr], [x * sp for x in pr]
-    dot = _dot(qc, pc)
+    dot = C.dot(qc, pc)
     c = jnp.where(dot < 0, -1.0, 1.0).astype(dot.dtype)
     d = [x - c * y for x, y in zip(qc, pc)]
     nq, np_ = C.sumsq(*qc), C.sumsq(*pc)
     g = 2.0 * dot / (nq * np_)
-    aq, bq = jnp.abs(g) / uq, jnp.abs(g) * _dot(d, qc) / (nq * uq)
-    ap, bp = -g / up, -g * _dot(d, pc) / (np_ * up)
+    aq, bq = jnp.abs(g) / uq, jnp.abs(g) * C.dot(d, qc) / (nq * uq)
+    ap, bp = -g / up, -g * C.dot(d, pc) / (np_ * up)
     grad_q = tuple(aq * di - bq * x for di, x in zip(d, qc))
     grad_p = tuple(ap * di - bp * x for di, x in zip(d, pc))
     return _sin_sq_half(q, p), C.row_dot(grad_q, dq) + C.row_dot(grad_p, dp)
