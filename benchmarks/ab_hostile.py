@@ -36,7 +36,8 @@ def _data(n):
     m = np.asarray(new.to_matrix(q0))
     w, w4, w33 = rng.normal(size=n).astype(np.float32), rng.normal(size=(n, 4)).astype(np.float32), rng.normal(size=(n, 3, 3)).astype(np.float32)
     w3 = rng.normal(size=(n, 3)).astype(np.float32)
-    return {k: jnp.asarray(x) for k, x in dict(q0=q0, q1=q1, v=v, t=t, m=m, w=w, w3=w3, w4=w4, w33=w33).items()}
+    p = np.concatenate([np.zeros((n, 1), np.float32), 0.5 * v], axis=1)  # pure quaternions, as primitives.py's exp
+    return {k: jnp.asarray(x) for k, x in dict(q0=q0, q1=q1, v=v, t=t, m=m, w=w, w3=w3, w4=w4, w33=w33, p=p).items()}
 
 
 def _grad(fn):
@@ -56,6 +57,10 @@ OPS = {
     "to_euler xyz": (lambda jq: lambda a: jq.to_euler(a, "xyz"), "q0"),
     "losses.chordal": (lambda jq: jq.losses.chordal, "q0 q1"),
     "log": (lambda jq: jq.log, "q0"),
+    "exp": (lambda jq: jq.exp, "p"),
+    "power": (lambda jq: jq.power, "q0 t"),
+    "from_rotvec": (lambda jq: jq.from_rotvec, "v"),
+    "to_rotvec": (lambda jq: jq.to_rotvec, "q0"),
     "grad rotate": (lambda jq: _grad(jq.rotate), "q0 v w3"),
     "grad losses.chordal": (lambda jq: _grad(jq.losses.chordal), "q0 q1 w"),
     "grad to_matrix": (lambda jq: _grad(jq.to_matrix), "q0 w33"),

@@ -82,6 +82,11 @@ def _safe_atan2_jvp(primals, tangents):
     return _safe_atan2(y, x), (x * dy - y * dx) * inv
 
 
+def _wrap(x):
+    """`x ∈ [−2π, 2π]` into `[−π, π)`, exact (one select; `(x + π) % 2π − π` rounds and calls fmod)."""
+    return jnp.where(x >= jnp.pi, x - 2 * jnp.pi, jnp.where(x < -jnp.pi, x + 2 * jnp.pi, x))
+
+
 @public(static=("seq",))
 def to_euler(q: ArrayLike, seq: str) -> Vec3:
     """Euler angles `(..., 3)` of the rotation, in SciPy's convention for `seq`.
@@ -132,8 +137,9 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     third = jnp.where(regular, half_sum + half_diff, 0.0 if extrinsic else locked)
     if not symmetric:
         third, second = third * sign, second - jnp.pi / 2
+    first, third = _wrap(first), _wrap(third)  # `second` is in range already (a wrap sent π to −π)
     out = (first, second, third) if extrinsic else (third, second, first)
     # a² + b² + c² + d² is ‖q‖² (or 2‖q‖²): False for the zero quaternion and for NaN, which the
     # atan2s and the lock tests above would otherwise turn into finite angles
     valid = (cd + ab > 0) & (cd + ab < jnp.inf)  # inf components: NaN, not a finite wrong angle
-    return C.stack(*(jnp.where(valid, (x + jnp.pi) % (2 * jnp.pi) - jnp.pi, jnp.nan) for x in out))
+    return C.stack(*(jnp.where(valid, x, jnp.nan) for x in out))

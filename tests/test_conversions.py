@@ -136,6 +136,26 @@ def test_euler_gimbal_lock_convention_and_exact_round_trip(x64, seq):
     assert_quat_close(jq.from_euler(jnp.asarray(out), seq), q, 1e-14)  # exact round trip
 
 
+@pytest.mark.parametrize("seq", SEQS)
+def test_euler_angles_lie_in_the_documented_ranges(x64, seq):
+    # half-turns about axes in the plane of the first and third axes (second angle exactly π for a
+    # proper Euler sequence: the previous wrap `(x + π) % 2π − π` returned −π, outside [0, π] and
+    # of the opposite sign to SciPy's), plus random rotations and both gimbal locks
+    symmetric = seq[0].lower() == seq[2].lower()
+    half_turns = from_scipy(Rotation.from_rotvec(np.pi * np.eye(3)))
+    locks = from_scipy(Rotation.from_euler(seq, [[0.7, b, -0.4] for b in ([0.0, np.pi] if symmetric else [np.pi / 2, -np.pi / 2])]))
+    q = np.concatenate([Q, half_turns, locks])
+    out = np.asarray(jq.to_euler(jnp.asarray(q), seq))
+    outer = out[:, [0, 2]]
+    assert np.all((outer >= -np.pi) & (outer < np.pi))
+    low, high = (0.0, np.pi) if symmetric else (-np.pi / 2, np.pi / 2)
+    assert np.all((out[:, 1] >= low) & (out[:, 1] <= high))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_euler(seq)
+    assert_close(out[:, 1], ref[:, 1], 1e-7)  # the middle angle is unique: no wrap to compare modulo
+
+
 @pytest.mark.parametrize("seq", ["xyz", "ZYX", "zxz", "YXY"])
 def test_euler_gradients_away_from_gimbal_lock(x64, seq):
     angles = jnp.array([0.3, 1.0 if seq[0].lower() == seq[2].lower() else 0.4, -0.8])
