@@ -9,7 +9,7 @@
 
 Both versions are jitted and run alternately in one process (the machine is shared, so only
 the minimum over the repeats of each is compared; `--cpu` adds rows with the minimum process CPU
-time, which other jobs on the machine disturb less than wall time); float32, N rows. Written for
+time, which other jobs on the machine disturb less than wall time); float32 (`--dtype float64`), N rows. Written for
 issue #10 (the cost of the power-of-two rescale and of from_matrix's orthogonality test).
 """
 
@@ -26,17 +26,17 @@ import numpy as np
 import jaxquat as new
 
 
-def _data(n):
+def _data(n, dtype=np.float32):
     rng = np.random.default_rng(0)
-    q0, q1 = rng.normal(size=(2, n, 4)).astype(np.float32)
+    q0, q1 = rng.normal(size=(2, n, 4)).astype(dtype)
     q0 /= np.linalg.norm(q0, axis=-1, keepdims=True)
     q1 /= np.linalg.norm(q1, axis=-1, keepdims=True)
-    v = rng.normal(size=(n, 3)).astype(np.float32)
-    t = rng.random(n).astype(np.float32)
+    v = rng.normal(size=(n, 3)).astype(dtype)
+    t = rng.random(n).astype(dtype)
     m = np.asarray(new.to_matrix(q0))
-    w, w4, w33 = rng.normal(size=n).astype(np.float32), rng.normal(size=(n, 4)).astype(np.float32), rng.normal(size=(n, 3, 3)).astype(np.float32)
-    w3 = rng.normal(size=(n, 3)).astype(np.float32)
-    p = np.concatenate([np.zeros((n, 1), np.float32), 0.5 * v], axis=1)  # pure quaternions, as primitives.py's exp
+    w, w4, w33 = rng.normal(size=n).astype(dtype), rng.normal(size=(n, 4)).astype(dtype), rng.normal(size=(n, 3, 3)).astype(dtype)
+    w3 = rng.normal(size=(n, 3)).astype(dtype)
+    p = np.concatenate([np.zeros((n, 1), dtype), 0.5 * v], axis=1)  # pure quaternions, as primitives.py's exp
     return {k: jnp.asarray(x) for k, x in dict(q0=q0, q1=q1, v=v, t=t, m=m, w=w, w3=w3, w4=w4, w33=w33, p=p).items()}
 
 
@@ -89,11 +89,14 @@ def main():
     ap.add_argument("--ops", default=",".join(OPS), help="comma-separated names from OPS (default: all)")
     ap.add_argument("--against", default="jaxquat_old", help="comma-separated module names of other trees")
     ap.add_argument("--jaxlie", action="store_true", help="add jaxlie's to_matrix and from_matrix")
+    ap.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     ap.add_argument("--cpu", action="store_true", help="also the minimum process CPU time of each (steadier on a loaded machine)")
     args = ap.parse_args()
     others = [(name, importlib.import_module(name)) for name in args.against.split(",")]
-    data = _data(args.n)
-    print(f"N = {args.n}, float32, min of {args.repeats} interleaved repeats, ms")
+    if args.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    data = _data(args.n, np.dtype(args.dtype))
+    print(f"N = {args.n}, {args.dtype}, min of {args.repeats} interleaved repeats, ms")
     cols = [name for name, _ in others] + ["this branch"] + (["jaxlie"] if args.jaxlie else [])
     ratios = [f"ratio vs {name}" for name, _ in others] + (["ratio vs jaxlie"] if args.jaxlie else [])
     print("| op | " + " | ".join(cols + ratios) + " |\n|" + "---|" * (1 + len(cols) + len(ratios)))

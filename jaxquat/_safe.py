@@ -121,7 +121,7 @@ def fast_sincos(dtype) -> bool:
 def with_sincos(fn, reach, *operands):
     """`fn(sincos, *operands)` with `sincos(x) -> (sin x, cos x)` the fastest exact choice.
 
-    Float64 gets XLA's `sin`/`cos` (exact). Narrower floats get the float32 polynomial
+    Float64 gets XLA's `sin`/`cos` (exact) on both sides of the cond. Narrower floats get the float32 polynomial
     (`_sincos_poly`, computed in float32 and cast back) when every `|reach| < SINCOS_LIMIT`,
     where `reach` bounds every argument `fn` passes to `sincos` (e.g. `|t| · π/2` for slerp);
     otherwise the whole batch takes XLA's functions, through a `lax.cond` on that one scalar
@@ -131,10 +131,12 @@ def with_sincos(fn, reach, *operands):
     whole kernel, so that the polynomial branch stays one fused loop.
     """
     dtype = jnp.result_type(*operands)
-    if not fast_sincos(dtype):
-        return fn(sincos_xla, *operands)
+    near = sincos_poly if fast_sincos(dtype) else sincos_xla
+    # float64 runs XLA's functions on both sides and keeps the cond for its boundary: without it
+    # XLA:CPU fused the kernel into the caller's `(..., 4)` output and evaluated it once per
+    # output component (float64 power ran 2.2x the tree before the hostile-input fixes)
     far = jnp.any(jnp.abs(reach) >= SINCOS_LIMIT)
-    return lax.cond(far, lambda *a: fn(sincos_xla, *a), lambda *a: fn(sincos_poly, *a), *operands)
+    return lax.cond(far, lambda *a: fn(sincos_xla, *a), lambda *a: fn(near, *a), *operands)
 
 
 def _horner(s, coefficients):

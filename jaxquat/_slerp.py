@@ -122,17 +122,21 @@ def _reach(t):
 def _dispatch(fn, signed_r2, t):
     """`fn(weights, signed_r2, t)` with `weights(signed_r2, t)` the fastest exact path for this batch.
 
-    Float64: `_weights_closed` on XLA's sine. Float32: one `lax.switch` on a single reduction
+    Float64: `_weights_closed` on XLA's sine (behind a cond all the same, see below). Float32: one `lax.switch` on a single reduction
     over t picks the polynomial `_weights_interpolating` when every t is in [0, 1], the closed
     form on `_safe`'s polynomial sine while `(|t| + 1) π/2 < SINCOS_LIMIT`, else on XLA's sine
     (NaN t lands there too). Under `vmap` the switch becomes a select: all run, still exact.
     """
+    closed_xla = functools.partial(_weights_closed, sincos_xla)
     if not fast_sincos(t.dtype):
-        return fn(functools.partial(_weights_closed, sincos_xla), signed_r2, t)
+        # one path, still behind a cond: the cond is the boundary that makes XLA:CPU write the
+        # weights out once; fused into the `(..., 4)` output they were evaluated once per output
+        # component (float64 slerp ran 3.9x the tree before the hostile-input fixes)
+        far = jnp.any(_reach(t) >= SINCOS_LIMIT)
+        return lax.cond(far, functools.partial(fn, closed_xla), functools.partial(fn, closed_xla), signed_r2, t)
     # initial=0: an empty batch (no t at all) takes the interpolating path instead of raising
     code = jnp.max(jnp.where((t >= 0) & (t <= 1), 0, jnp.where(_reach(t) < SINCOS_LIMIT, 1, 2)), initial=0)
-    paths = (_weights_interpolating, functools.partial(_weights_closed, sincos_poly),
-             functools.partial(_weights_closed, sincos_xla))
+    paths = (_weights_interpolating, functools.partial(_weights_closed, sincos_poly), closed_xla)
     return lax.switch(code, [functools.partial(fn, w) for w in paths], signed_r2, t)
 
 
