@@ -41,7 +41,7 @@ def exp(p: ArrayLike) -> Quat:
     """
     p = quats("exp", p=p)
     a, *v = C.unstack(p)
-    cos, sinc = scaled_sinc_cos(True, C.sumsq(*v), a)  # e^a cos‖v‖, e^a sinc‖v‖
+    cos, sinc = scaled_sinc_cos(True, False, C.sumsq(*v), a)  # e^a cos‖v‖, e^a sinc‖v‖
     return C.stack(cos, *(sinc * c for c in v))
 
 
@@ -121,5 +121,5 @@ def power(q: ArrayLike, t: ArrayLike) -> Quat:
     # exp of `t log q` from log's per-row parts, without writing `log q` out and reading it back
     a, v = _log_parts(q)
     v = tuple(t * c for c in v)
-    cos, sinc = scaled_sinc_cos(True, C.sumsq(*v), t * a)  # e^{ta} cos‖t v‖, e^{ta} sinc‖t v‖
+    cos, sinc = scaled_sinc_cos(True, True, C.sumsq(*v), t * a)  # e^{ta} cos‖t v‖, e^{ta} sinc‖t v‖
     return C.stack(cos, *(sinc * c for c in v))

@@ -27,7 +27,7 @@ def from_rotvec(r: ArrayLike) -> Quat:
     r = prepare("from_rotvec", r=(r, 3))
     half = tuple(0.5 * c for c in C.unstack(r))
     s = C.sumsq(*half)
-    cos, k = scaled_sinc_cos(False, s, s)  # (cos, sinc) of ‖r‖/2 (the second s is unused)
+    cos, k = scaled_sinc_cos(False, False, s, s)  # (cos, sinc) of ‖r‖/2 (the second s is unused)
     return C.stack(cos, *(k * c for c in half))
 
 

@@ -118,12 +118,12 @@ def fast_sincos(dtype) -> bool:
     return jnp.finfo(dtype).bits <= 32
 
 
-def with_sincos(fn, reach, *operands):
+def with_sincos(fn, reach, *operands, staged=False):
     """`fn(sincos, *operands)` with `sincos(x) -> (sin x, cos x)` the fastest exact choice.
 
-    Float64 gets XLA's `sin`/`cos` (exact) on both sides of the cond. Narrower floats get the float32 polynomial
-    (`_sincos_poly`, computed in float32 and cast back) when every `|reach| < SINCOS_LIMIT`,
-    where `reach` bounds every argument `fn` passes to `sincos` (e.g. `|t| · π/2` for slerp);
+    Float64 gets XLA's `sin`/`cos` (exact), behind the same cond if `staged`. Narrower floats get
+    the float32 polynomial (`_sincos_poly`, computed in float32 and cast back) when every
+    `|reach| < SINCOS_LIMIT`, where `reach` bounds every argument `fn` passes to `sincos` (e.g. `|t| · π/2` for slerp);
     otherwise the whole batch takes XLA's functions, through a `lax.cond` on that one scalar
     predicate (an elementwise select would evaluate XLA's sin for every element: it measured 3 ms
     per 1e6, 4x the polynomial). Under `vmap` the cond becomes a select: both run, still exact.
@@ -131,10 +131,13 @@ def with_sincos(fn, reach, *operands):
     whole kernel, so that the polynomial branch stays one fused loop.
     """
     dtype = jnp.result_type(*operands)
+    if not (fast_sincos(dtype) or staged):
+        return fn(sincos_xla, *operands)
     near = sincos_poly if fast_sincos(dtype) else sincos_xla
-    # float64 runs XLA's functions on both sides and keeps the cond for its boundary: without it
-    # XLA:CPU fused the kernel into the caller's `(..., 4)` output and evaluated it once per
-    # output component (float64 power ran 2.2x the tree before the hostile-input fixes)
+    # `staged` float64 runs XLA's functions on both sides and keeps the cond for its boundary:
+    # without it XLA:CPU fused power's kernel into the `(..., 4)` output and evaluated it once
+    # per output component (2.2x the tree before the hostile-input fixes); exp and from_rotvec
+    # ran 1.5x slower with the boundary than without (benchmarks/ab_hostile.py --dtype float64)
     far = jnp.any(jnp.abs(reach) >= SINCOS_LIMIT)
     return lax.cond(far, lambda *a: fn(sincos_xla, *a), lambda *a: fn(near, *a), *operands)
 
@@ -169,17 +172,18 @@ def sinc_cos_sq(s, sincos=None):
     return jnp.where(small, _horner(s_series, _SINC), sin / x), jnp.where(small, _horner(s_series, _COS), cos)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def scaled_sinc_cos(scaled, s, a):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def scaled_sinc_cos(scaled, staged, s, a):
     """`(e^a cos x, e^a sin(x)/x)`, with `x = sqrt(s)`; without `e^a` if not `scaled`.
 
     The per-row factors of `exp` (`[e^a cos‖v‖, e^a sinc‖v‖ v]`) and `from_rotvec`, on the fastest
     exact sine (`with_sincos`, one cond whose operands are just `s` and `a`), smooth in `s` at 0
     (`sinc_cos_sq`). Handing the kernel's per-row factors out of the cond, not its `(..., 4)`
     output, keeps the output in the row layout (a stacked output came back column-major and
-    cost a copy), and the derivative rule below keeps autodiff out of the cond.
+    cost a copy), and the derivative rule below keeps autodiff out of the cond. `staged` keeps the
+    cond in float64 too (`with_sincos`).
     """
-    out = with_sincos(functools.partial(_scaled_sinc_cos, scaled), s * (1 / SINCOS_LIMIT), s, a)
+    out = with_sincos(functools.partial(_scaled_sinc_cos, scaled), s * (1 / SINCOS_LIMIT), s, a, staged=staged)
     return out[0], out[1]
 
 
@@ -192,7 +196,7 @@ def _scaled_sinc_cos(scaled, sincos, s, a):
 
 
 @scaled_sinc_cos.defjvp
-def _scaled_sinc_cos_jvp(scaled, primals, tangents):
+def _scaled_sinc_cos_jvp(scaled, staged, primals, tangents):
     # ∂/∂a is the factor itself; ∂/∂s comes out of the same cond by forward-mode autodiff of
     # the smooth kernel (series below the switch), so the rule is exact and differentiable again
     (s, a), (ds, da) = primals, tangents
@@ -204,7 +208,8 @@ def _scaled_sinc_cos_jvp(scaled, primals, tangents):
 
     # a tuple, not a stack, and per-row products: their transpose is elementwise (a stacked tangent
     # transposed into pads and a reduction over the stacked axis, two more (2, ...) arrays)
-    cos, sinc, d_cos, d_sinc = (x[0] for x in jnp.split(with_sincos(with_partial, s * (1 / SINCOS_LIMIT), s, a), 4))
+    stacked = with_sincos(with_partial, s * (1 / SINCOS_LIMIT), s, a, staged=staged)
+    cos, sinc, d_cos, d_sinc = (x[0] for x in jnp.split(stacked, 4))
     if scaled:
         return (cos, sinc), (d_cos * ds + cos * da, d_sinc * ds + sinc * da)
     return (cos, sinc), (d_cos * ds, d_sinc * ds)

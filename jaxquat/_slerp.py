@@ -122,10 +122,11 @@ def _reach(t):
 def _dispatch(fn, signed_r2, t):
     """`fn(weights, signed_r2, t)` with `weights(signed_r2, t)` the fastest exact path for this batch.
 
-    Float64: `_weights_closed` on XLA's sine (behind a cond all the same, see below). Float32: one `lax.switch` on a single reduction
-    over t picks the polynomial `_weights_interpolating` when every t is in [0, 1], the closed
-    form on `_safe`'s polynomial sine while `(|t| + 1) π/2 < SINCOS_LIMIT`, else on XLA's sine
-    (NaN t lands there too). Under `vmap` the switch becomes a select: all run, still exact.
+    Float64: `_weights_closed` on XLA's sine (behind a cond all the same, see below). Float32:
+    one `lax.switch` on a single reduction over t picks the polynomial `_weights_interpolating`
+    when every t is in [0, 1], the closed form on `_safe`'s polynomial sine while
+    `(|t| + 1) π/2 < SINCOS_LIMIT`, else on XLA's sine (NaN t lands there too). Under `vmap` the
+    switch becomes a select: all run, still exact.
     """
     closed_xla = functools.partial(_weights_closed, sincos_xla)
     if not fast_sincos(t.dtype):
