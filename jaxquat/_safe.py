@@ -18,6 +18,7 @@ near zero: `jnp.sinc''` is -128 instead of -1/3 at x = 1e-9.
 from __future__ import annotations
 
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -494,7 +495,19 @@ def log_norm(q):
     """
     w, x, y, z, unscale = rescale(*(q[..., i] for i in range(4)))
     r2 = w * w + x * x + y * y + z * z
-    return jnp.where(r2 > 0, 0.5 * jnp.log(r2) + jnp.log(unscale), jnp.nan)
+    return jnp.where(r2 > 0, 0.5 * jnp.log(r2) + _log_power_of_two(unscale), jnp.nan)
+
+
+def _log_power_of_two(p):
+    """`ln p` for `p` a finite normal power of two (`rescale`'s `unscale`): its exponent times ln 2.
+
+    Integer arithmetic on the exponent field vectorises where XLA:CPU's `log` does not: a second
+    `log` per row cost log ~6 % of its time.
+    """
+    info = jnp.finfo(p.dtype)
+    bias = (1 << (info.bits - info.nmant - 2)) - 1
+    exponent = (lax.bitcast_convert_type(p, _INT[info.bits]) >> info.nmant) - bias
+    return exponent.astype(p.dtype) * jnp.asarray(math.log(2.0), p.dtype)
 
 
 @log_norm.defjvp
