@@ -184,8 +184,11 @@ def _evaluate(args, print_):
 def _load_pair(args, print_):
     """`(est (N, 7), ref (N, 7), times (N,), label)`, associated by stamp (tum, csv) or index."""
     from ._kitti_io import read_kitti
-    from ._trajectory_io import associate, read_trajectory
+    from ._trajectory_io import associate, check_association, read_trajectory
 
+    # every format: KITTI ignores --max-diff and --offset (it pairs by index), but a NaN given
+    # there is still a mistake to report, not to pass over in silence
+    check_association(args.max_diff, args.offset)
     if args.format == "kitti":
         (_, p_est, q_est), (t, p_gt, q_gt) = read_kitti(args.est), read_kitti(args.gt)
         if len(p_est) != len(p_gt):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._trajectory_io import TrajectoryFileError, _check_text, _is_float, _read_bytes
+from ._trajectory_io import MAX_COORDINATE, TrajectoryFileError, _check_text, _is_float, _read_bytes
 
 # KITTI's ground truth prints 7 significant digits, so its rotation blocks are orthonormal to
 # ~1e-6; anything much further off is not a rotation (a transposed file, a scaled estimate).
@@ -23,8 +23,8 @@ def read_kitti(path):
 
     Raises:
         TrajectoryFileError: (a `ValueError`) naming the file, the line and the reason: not 12
-            numbers, a non-finite value, not a regular file, not UTF-8 text (NUL bytes, UTF-16), a
-            block that is not a rotation, or fewer than 3 poses.
+            numbers, a non-finite value, a position beyond ±1e100, not a regular file, not UTF-8
+            text (NUL bytes, UTF-16, UTF-32), a block that is not a rotation, or fewer than 3 poses.
 
     Examples:
         >>> import tempfile, pathlib, jaxquat as jq
@@ -62,13 +62,17 @@ def _parse_row(path, number, text):
         values = np.array([float(f) for f in fields])
     except ValueError:
         bad = next(f for f in fields if not _is_float(f))
-        raise TrajectoryFileError(f"{path}:{number}: not a number: {bad!r}") from None
+        shown = repr(bad[:40]) + ("..." if len(bad) > 40 else "")  # as the TUM reader: never a whole line
+        raise TrajectoryFileError(f"{path}:{number}: not a number: {shown}") from None
     if len(values) != 12:
         raise TrajectoryFileError(
             f"{path}:{number}: expected 12 values (a 3×4 pose matrix, row-major), got {len(values)}"
         )
     if not np.all(np.isfinite(values)):
         raise TrajectoryFileError(f"{path}:{number}: non-finite value")
+    if np.max(np.abs(values.reshape(3, 4)[:, 3])) > MAX_COORDINATE:
+        raise TrajectoryFileError(f"{path}:{number}: position beyond ±{MAX_COORDINATE:g} "
+                                  "(it would overflow when squared)")
     r = values.reshape(3, 4)[:, :3]
     off = np.abs(r.T @ r - np.eye(3)).max()
     if off > _ORTHONORMAL_TOL or np.linalg.det(r) <= 0:

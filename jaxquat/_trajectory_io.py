@@ -87,6 +87,8 @@ def _where(data: bytes, offset: int) -> tuple[int, int]:
 
 def _check_text(path: Path, data: bytes) -> None:
     """Text or a clear error: NUL bytes and encodings are reported by position, never echoed."""
+    if data.startswith((b"\xff\xfe\0\0", b"\0\0\xfe\xff")):  # before UTF-16's, which it begins with
+        raise TrajectoryFileError(f"{path}:1: UTF-32 text (byte-order mark): save the file as UTF-8 or ASCII")
     if data.startswith((b"\xff\xfe", b"\xfe\xff")):
         raise TrajectoryFileError(f"{path}:1: UTF-16 text (byte-order mark): save the file as UTF-8 or ASCII")
     nul = data.find(b"\0")

@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from jaxquat.__main__ import main
+from jaxquat._kitti_io import read_kitti
 from jaxquat._trajectory_io import TrajectoryFileError, _parse_precise, associate, read_trajectory
 
 GOOD = "0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n2 0 1 0 0 0 0 1\n3 0 0 1 0 0 0 1\n"
@@ -23,6 +24,7 @@ def _bad_cases():
     return {
         "latin1": (("# mesur\xe9 \xe0 Paris\n" + GOOD).encode("latin-1"), r"latin1:1: not UTF-8 text: byte 0xe9 at column 8"),
         "utf16": (GOOD.encode("utf-16"), r"utf16:1: UTF-16 text \(byte-order mark\)"),
+        "utf32": (GOOD.encode("utf-32"), r"utf32:1: UTF-32 text \(byte-order mark\)"),
         "utf16le": (GOOD.encode("utf-16-le"), r"utf16le:1: NUL byte at column 2"),
         "binary": (bytes(range(256)) * 8, r"binary:1: NUL byte at column 1"),
         "nul": ((GOOD + "4 0 0\x000 0 0 0 1\n").encode(), r"nul:5: NUL byte at column 6"),
@@ -50,6 +52,46 @@ def test_hostile_files_report_file_line_and_reason(tmp_path, capsys, name):
     err = capsys.readouterr().err
     assert re.search(message, err) and str(path) in err
     assert "\x00" not in err and len(err) < 300
+
+
+KITTI = "".join(f"1 0 0 {i} 0 1 0 0 0 0 1 0\n" for i in range(4))
+
+
+def _bad_kitti_cases():
+    return {
+        "huge": (KITTI + "1 0 0 3e200 0 1 0 0 0 0 1 0\n", r"huge:5: position beyond ±1e\+100"),
+        "inf": (KITTI + "1 0 0 inf 0 1 0 0 0 0 1 0\n", r"inf:5: non-finite value"),
+        "long": (KITTI + "1 0 0 " + "7x" * 5000 + " 0 1 0 0 0 0 1 0\n", r"long:5: not a number: '7x7x.{36}'\.\.\.$"),
+        "latin1": ("# mesur\xe9\n" + KITTI, r"latin1:1: not UTF-8 text: byte 0xe9 at column 8"),
+        "utf32": (KITTI, r"utf32:1: UTF-32 text \(byte-order mark\)"),
+    }
+
+
+@pytest.mark.parametrize("name", list(_bad_kitti_cases()))
+def test_hostile_kitti_files_report_file_line_and_reason(tmp_path, capsys, name):
+    # Regression: the KITTI reader had no position bound (3e200 gave `rmse inf` and exit 0) and
+    # echoed a 10,000-character field whole; UTF-32 was reported as UTF-16.
+    text, message = _bad_kitti_cases()[name]
+    path = tmp_path / name
+    path.write_bytes(text.encode("utf-32" if name == "utf32" else "latin-1" if name == "latin1" else "utf-8"))
+    with pytest.raises(TrajectoryFileError, match=message):
+        read_kitti(path)
+    good = tmp_path / "good.txt"
+    good.write_text(KITTI + "1 0 0 9 0 1 0 0 0 0 1 0\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert main(["ape", str(path), str(good), "--format", "kitti"]) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and str(path) in err and len(err) < 300
+
+
+@pytest.mark.parametrize("option", [["--max-diff", "nan"], ["--max-diff", "-1"], ["--offset", "nan"]])
+def test_bad_matching_options_are_rejected_for_kitti_too(tmp_path, capsys, option):
+    # Regression: KITTI pairs by index and never looked at --max-diff, so `--max-diff nan` passed.
+    path = tmp_path / "a.txt"
+    path.write_text(KITTI)
+    assert main(["ape", str(path), str(path), "--format", "kitti", *option]) == 2
+    assert re.search(r"(max_diff|offset) \(--(max-diff|offset)\) must be", capsys.readouterr().err)
 
 
 def test_utf8_comments_and_byte_order_mark_are_fine(tmp_path):

@@ -114,6 +114,38 @@ def test_invalid_options_raise_when_concrete():
             jq.fit.pose(SRC, TGT, **kwargs)
 
 
+def test_irls_steps_takes_numpy_integers_but_not_floats_or_bools():
+    # Regression: `irls_steps=np.int64(3)` (read from a config array) was rejected
+    a = jq.fit.pose(SRC, TGT, loss="huber", irls_steps=np.int64(3))
+    b = jq.fit.pose(SRC, TGT, loss="huber", irls_steps=3)
+    np.testing.assert_array_equal(np.asarray(a.quaternion), np.asarray(b.quaternion))
+    for bad in (3.0, True, np.float32(3)):
+        with pytest.raises(ValueError, match=r"`irls_steps` must be an int >= 0"):
+            jq.fit.pose(SRC, TGT, loss="huber", irls_steps=bad)
+
+
+@pytest.mark.parametrize("solver", ["jaxopt-gauss-newton", "jaxopt-lbfgs"])
+def test_gradient_in_the_weights_through_jaxopt_robust_fits(x64, solver):
+    # Regression: jaxopt's implicit differentiation met the loss scale as a closed-over tracer and
+    # raised "No constant handler for type DynamicJaxprTracer". Oracle: optimistix's implicit
+    # gradient of the same optimum (Gauss–Newton), and central differences.
+    src, tgt = jnp.asarray(SRC, jnp.float64), jnp.asarray(TGT, jnp.float64)
+    w = jnp.linspace(0.5, 2.0, len(SRC))
+    probe = jnp.arange(1.0, 5.0)
+
+    def f(solver):
+        return lambda v: jnp.sum(jq.fit.pose(src, tgt, v, solver=solver, loss="geman-mcclure", loss_scale=0.5,
+                                             atol=1e-13, rtol=1e-13).quaternion * probe)
+
+    g = np.asarray(jax.grad(f(solver))(w))
+    oracle = np.asarray(jax.grad(f("gauss-newton"))(w))
+    np.testing.assert_allclose(g, oracle, atol=1e-7, rtol=1e-5)
+    e = np.zeros(len(SRC))
+    e[3] = 1e-6
+    fd = (float(f("gauss-newton")(w + e)) - float(f("gauss-newton")(w - e))) / 2e-6
+    np.testing.assert_allclose(g[3], fd, atol=1e-6, rtol=1e-4)
+
+
 def test_invalid_values_under_jit_are_nan_and_unconverged():
     fit = jax.jit(lambda w, c: jq.fit.pose(SRC, TGT, w, loss="cauchy", loss_scale=c, covariance=True))
     ok = np.ones(12)

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import numbers
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.sharding import PartitionSpec as P
 from jaxtyping import ArrayLike
 
@@ -183,7 +186,8 @@ def _check_options(fn, solver, weights, loss_scale, irls_steps, init):
     if init is not None and isinstance(solver, str) and solver == "closed":
         raise ValueError(f"jaxquat.{fn}: `init` is the start of an iterative solver; the closed form "
                          "(solver='closed') needs none and would ignore it. Pass solver=... as well.")
-    if isinstance(irls_steps, bool) or not isinstance(irls_steps, int) or irls_steps < 0:
+    # NumPy integers too (`np.int64(3)` from a config array), never bools or floats
+    if isinstance(irls_steps, (bool, np.bool_)) or not isinstance(irls_steps, numbers.Integral) or irls_steps < 0:
         raise ValueError(f"jaxquat.{fn}: `irls_steps` must be an int >= 0, got {irls_steps!r}.")
     check_positive(fn, "loss_scale", loss_scale)
     check_nonnegative(fn, "weights", weights)
@@ -254,6 +258,7 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
         0.5 True False
     """
     _check_options("rotation", solver, weights, loss_scale, irls_steps, init)
+    irls_steps = int(irls_steps)  # a static argument: one compiled program for 3 and np.int64(3)
     source, target, weights, init = as_arrays(source, target, weights, init)
     return _fit_jit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
@@ -279,6 +284,7 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
         (1000, 4) True
     """
     _check_options("pose", solver, weights, loss_scale, irls_steps, init)
+    irls_steps = int(irls_steps)  # a static argument: one compiled program for 3 and np.int64(3)
     source, target, weights, init = as_arrays(source, target, weights, init)
     return _fit_jit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,

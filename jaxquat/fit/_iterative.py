@@ -45,14 +45,21 @@ def _sqrt_weight(w):
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, w, 1.0)), 0.0)
 
 
-def _residual_fn(translation, scale, loss, loss_scale):
+def _residual_fn(translation, scale, loss):
+    """The per-point residuals in the chart, `residual(y, (q0, t0, s0, source, target, w[, loss_scale]))`.
+
+    Every array the residual depends on, `loss_scale` included, travels in `args`, never in the
+    closure: jaxopt's implicit differentiation (`custom_root`) differentiates only its explicit
+    arguments, and a traced `loss_scale` closed over (the default scale is estimated from the
+    data) leaked into the derivative's program ("No constant handler for DynamicJaxprTracer").
+    """
     def residual(y, args):
-        q0, t0, s0, source, target, w = args
+        q0, t0, s0, source, target, w, *loss_scale = args
         q, t, s = _unpack(y, q0, t0, s0, translation, scale)
         r = _sqrt_weight(w)[:, None] * _closed.residuals(q, t, s, source, target)
         if loss is not None:
             e = jnp.sum(r * r, axis=-1)
-            r = r * jnp.sqrt(_robust.ratio(loss, e, loss_scale))[:, None]
+            r = r * jnp.sqrt(_robust.ratio(loss, e, loss_scale[0]))[:, None]
         return r.reshape(-1)
 
     return residual
@@ -148,7 +155,9 @@ def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, 
                     max_steps):
     p = 3 + 3 * translation + scale
     args = jax.lax.stop_gradient((q0, t0, s0)) + (source, target, w)
-    residual = _residual_fn(translation, scale, loss, loss_scale)
+    if loss is not None:
+        args += (jnp.asarray(loss_scale, source.dtype),)
+    residual = _residual_fn(translation, scale, loss)
     y, converged, steps = _run(residual, jnp.zeros(p, source.dtype), args, solver, rtol, atol, max_steps)
     stationary = _stationary(residual, y, args, atol)
     q, t, s = _unpack(y, *args[:3], translation, scale)
@@ -322,7 +331,7 @@ def covariance_one(q, t, s, source, target, w, *, translation, scale):
     freedom left (3 M_eff ≤ p), gives NaN: the covariance is undefined there.
     """
     p = 3 + 3 * translation + scale
-    residual = _residual_fn(translation, scale, None, 1.0)
+    residual = _residual_fn(translation, scale, None)
     args = (q, t, s, source, target, w)
     y = jnp.zeros(p, source.dtype)
     jac = jax.jacfwd(residual)(y, args)
