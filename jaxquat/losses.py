@@ -94,7 +94,9 @@ def _sin_sq_parts(q, p):
     *qc, uq = rescale(*C.unstack(q))
     *pc, up = rescale(*C.unstack(p))
     _, v = C.relative_vector(qc, pc)
-    return C.sumsq(*v) / (C.sumsq(*qc) * C.sumsq(*pc))
+    den = C.sumsq(*qc) * C.sumsq(*pc)
+    # a zero `p` left `vec((p ∓ q) q*)` non-zero: `v²/0` was inf (chordal(q, 0) = inf), not NaN
+    return jnp.where(den == 0, jnp.nan, C.sumsq(*v) / den)
 
 
 @jax.custom_jvp

@@ -150,6 +150,9 @@ def _all_outputs(q, p, t, v):
         "chordal": jq.losses.chordal(q, p), "chordal_squared": jq.losses.chordal_squared(q, p),
         "quaternion_distance": jq.losses.quaternion_distance(q, p),
         "point_transfer": jq.losses.point_transfer(q, b3, p, b3, v[..., None, :]),
+        # the quaternion as the second argument (a zero `p` gave inf: `v²/0`)
+        "geodesic b": jq.losses.geodesic(p, q), "chordal b": jq.losses.chordal(p, q),
+        "chordal_squared b": jq.losses.chordal_squared(p, q), "quaternion_distance b": jq.losses.quaternion_distance(p, q),
     }
 
 
@@ -158,7 +161,8 @@ _everything = jax.jit(_all_outputs)
 _ZERO_NAN = ["normalize", "inverse", "rotate q", "to_matrix", "to_rotvec", "to_euler", "to_euler ZYZ", "angle",
              "angle_squared", "angle_between a", "angle_between b", "angle_between_squared", "difference a", "log",
              "power", "to_axis_angle axis", "to_axis_angle angle", "slerp q0", "slerp q1", "slerp algebraic", "to_6d",
-             "to_9d", "geodesic", "geodesic_squared", "chordal", "chordal_squared", "quaternion_distance", "point_transfer"]
+             "to_9d", "geodesic", "geodesic_squared", "chordal", "chordal_squared", "quaternion_distance", "point_transfer",
+             "geodesic b", "chordal b", "chordal_squared b", "quaternion_distance b"]
 
 
 def _rows(dtype, bad):
