@@ -130,7 +130,13 @@ def _sin_sq_half_jvp(primals, tangents):
     ap, bp = -g / up, -g * C.dot(d, pc) / (np_ * up)
     grad_q = tuple(aq * di - bq * x for di, x in zip(d, qc))
     grad_p = tuple(ap * di - bp * x for di, x in zip(d, pc))
-    return _sin_sq_half(q, p), C.row_dot(grad_q, dq) + C.row_dot(grad_p, dp)
+    # the value from this rule's own scaled components (the same numbers as `_sin_sq_parts`):
+    # calling `_sin_sq_half` again rescaled both inputs a second time, and with its zero test
+    # the gradient ran 2x slower (benchmarks/ab_hostile.py)
+    _, v = C.relative_vector(qc, pc)
+    den = nq * np_
+    value = jnp.where(den == 0, jnp.nan, C.sumsq(*v) / den)
+    return value, C.row_dot(grad_q, dq) + C.row_dot(grad_p, dp)
 
 
 @public()
