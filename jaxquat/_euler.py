@@ -107,7 +107,7 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
         >>> q = jq.from_euler(jnp.array([0.1, 0.2, 0.3]), "ZYX")
-        >>> print(jq.to_euler(q, "ZYX"))
+        >>> print(jq.to_euler(q, "ZYX").round(6))  # float32: a few ulps from the inputs
         [0.1 0.2 0.3]
     """
     (i, j, k), extrinsic = _parse("to_euler", seq)

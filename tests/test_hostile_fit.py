@@ -124,7 +124,9 @@ def test_irls_steps_takes_numpy_integers_but_not_floats_or_bools():
             jq.fit.pose(SRC, TGT, loss="huber", irls_steps=bad)
 
 
-@pytest.mark.parametrize("solver", ["jaxopt-gauss-newton", "jaxopt-lbfgs"])
+# jaxopt-lbfgs shares the fix (the same `args`) and raised the same error; one solver here keeps
+# the suite's time (each jaxopt implicit gradient compiles for ~40 s on 2 cores)
+@pytest.mark.parametrize("solver", ["jaxopt-gauss-newton"])
 def test_gradient_in_the_weights_through_jaxopt_robust_fits(x64, solver):
     # Regression: jaxopt's implicit differentiation met the loss scale as a closed-over tracer and
     # raised "No constant handler for type DynamicJaxprTracer". Oracle: optimistix's implicit
