@@ -91,10 +91,14 @@ def _sin_sq_parts(q, p):
     # ‖q‖²‖p‖² − ⟨q, p⟩² = ‖vec(p q*)‖² (Lagrange's identity): summing squares of the vector part
     # keeps full relative precision as θ → 0, where `1 − ⟨q̂, p̂⟩²` cancels to ~eps/θ². Rescaled
     # inputs keep the squares finite; `relative_vector` makes the vector exactly 0 at a match.
-    *qc, uq = rescale(*C.unstack(q))
-    *pc, up = rescale(*C.unstack(p))
+    *qc, _ = rescale(*C.unstack(q))
+    *pc, _ = rescale(*C.unstack(p))
+    return _sin_sq_scaled(qc, pc, C.sumsq(*qc) * C.sumsq(*pc))
+
+
+def _sin_sq_scaled(qc, pc, den):
+    """`‖vec(p q*)‖² / den` on rescaled components, `den = ‖qc‖²‖pc‖²`; NaN where `den` is 0."""
     _, v = C.relative_vector(qc, pc)
-    den = C.sumsq(*qc) * C.sumsq(*pc)
     # a zero `p` left `vec((p ∓ q) q*)` non-zero: `v²/0` was inf (chordal(q, 0) = inf), not NaN
     return jnp.where(den == 0, jnp.nan, C.sumsq(*v) / den)
 
@@ -133,10 +137,7 @@ def _sin_sq_half_jvp(primals, tangents):
     # the value from this rule's own scaled components (the same numbers as `_sin_sq_parts`):
     # calling `_sin_sq_half` again rescaled both inputs a second time, and with its zero test
     # the gradient ran 2x slower (benchmarks/ab_hostile.py)
-    _, v = C.relative_vector(qc, pc)
-    den = nq * np_
-    value = jnp.where(den == 0, jnp.nan, C.sumsq(*v) / den)
-    return value, C.row_dot(grad_q, dq) + C.row_dot(grad_p, dp)
+    return _sin_sq_scaled(qc, pc, nq * np_), C.row_dot(grad_q, dq) + C.row_dot(grad_p, dp)
 
 
 @public()
