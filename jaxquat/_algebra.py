@@ -226,7 +226,18 @@ def difference(a: ArrayLike, b: ArrayLike) -> Quat:
         0.75
     """
     a, b = quats("difference", a=a, b=b)
-    return multiply(b, inverse(a))
+    *ac, ua = rescale(*C.unstack(a))
+    *bc, ub = rescale(*C.unstack(b))
+    # b a⁻¹ = (bc ac⁻¹) · 2^(kb − ka) on the rescaled components: a⁻¹ itself is subnormal, which
+    # XLA:CPU flushes to 0, for float32 ‖a‖ > 2^126 (the rotation was lost). Powers of two scale
+    # exactly, so elsewhere this is bit for bit `multiply(b, inverse(a))`, whose roundings it
+    # keeps: a product formed as `bc ac*` (vec exactly 0 at a == b) changed which values reach
+    # power's series at a match, and a jitted Hessian of the algebraic slerp there came out
+    # wrong when compiled at XLA's optimisation level 0 (the test suite's setting).
+    n = C.sumsq(*ac)
+    aw, ax, ay, az = ac
+    inv = (aw / n, -ax / n, -ay / n, -az / n)
+    return C.stack(*C.hamilton(bc, inv)) * (ub / ua)[..., None]
 
 
 @public()

@@ -336,10 +336,15 @@ def power_of_two_scale(big):
     return _scale_from_bits(lax.bitcast_convert_type(lax.stop_gradient(big), _INT[info.bits]), info)
 
 
+def _exponent_bias(info):
+    """The exponent bias of a float type: 127 for float32, 1023 for float64."""
+    return (1 << (info.bits - info.nmant - 2)) - 1
+
+
 def _scale_from_bits(bits, info):
     """The scale pair from the bit pattern of a non-negative float (see `rescale`)."""
     itype, nmant, dtype = bits.dtype, info.nmant, info.dtype
-    bias = (1 << (info.bits - nmant - 2)) - 1  # 127 for float32, 1023 for float64
+    bias = _exponent_bias(info)
     e = jnp.minimum(bits & ((2 * bias + 1) << nmant), (2 * bias - 1) << nmant)  # exponent field
     scale = lax.bitcast_convert_type(jnp.asarray(2 * bias << nmant, itype) - e, dtype)
     return scale, lax.bitcast_convert_type(e, dtype)
@@ -368,7 +373,7 @@ def rescale_split(*components):
         functools.reduce(jnp.maximum, [jnp.abs(lax.stop_gradient(c)) for c in components]), _INT[info.bits]
     )
     scale, unscale = _scale_from_bits(bits, info)
-    bias = (1 << (info.bits - info.nmant - 2)) - 1
+    bias = _exponent_bias(info)
     exponent = jnp.minimum((bits >> info.nmant) & (2 * bias + 1), 2 * bias - 1)  # as `_scale_from_bits`, unshifted
     scale_b = lax.bitcast_convert_type((2 * bias - exponent) << info.nmant, info.dtype)
     return tuple(c * scale for c in components), tuple(c * scale_b for c in components), unscale, scale
@@ -505,7 +510,7 @@ def _log_power_of_two(p):
     `log` per row cost log ~6 % of its time.
     """
     info = jnp.finfo(p.dtype)
-    bias = (1 << (info.bits - info.nmant - 2)) - 1
+    bias = _exponent_bias(info)
     exponent = (lax.bitcast_convert_type(p, _INT[info.bits]) >> info.nmant) - bias
     return exponent.astype(p.dtype) * jnp.asarray(math.log(2.0), p.dtype)
 

@@ -207,7 +207,9 @@ def _signed_r2_jvp(primals, tangents):
     """
     (c0, c1), (dc0, dc1) = primals, tangents
     flip, _, _, r2, s2 = _r2_parts(c0, c1)
-    p, m = flip * 2.0 * (1.0 - r2) / s2, 2.0 * (1.0 + r2) / s2
+    # one reciprocal for both: XLA:CPU gives every divide its own loop over the inputs
+    two_over_s2 = 2.0 / s2
+    p, m = flip * (1.0 - r2) * two_over_s2, (1.0 + r2) * two_over_s2
     return flip * r2, p * (C.dot(c0, dc0) + C.dot(c1, dc1)) - m * (C.dot(c1, dc0) + C.dot(c0, dc1))
 
 

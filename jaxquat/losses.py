@@ -31,6 +31,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
@@ -110,34 +111,77 @@ def _sin_sq_half(q, p):
 
 @_sin_sq_half.defjvp
 def _sin_sq_half_jvp(primals, tangents):
-    """`s = 1 − ⟨q, p⟩²/(‖q‖²‖p‖²)`: with `d = q − c p` (`c = sign⟨q, p⟩`) and `g = 2⟨q, p⟩/(‖q‖²‖p‖²)`,
+    s, _, grad_q, grad_p = _sin_sq_and_gradients(*primals)
+    return s, _contract(grad_q, grad_p, *tangents)
+
+
+@jax.custom_jvp
+def _chordal(q, p):
+    return sqrt0(_CHORDAL_SQ_PER_SIN_SQ * _sin_sq_parts(q, p))
+
+
+@_chordal.defjvp
+def _chordal_jvp(primals, tangents):
+    # `√(8 s)` composed into the rule: `d√(8 s) = 4 ds / √(8 s)`, and 0 at the cone's apex s = 0
+    # (sqrt0's subgradient). Composing `sqrt0` with `_sin_sq_half`'s rule added a loop over the
+    # inputs for the value and one for its reciprocal root (the slope takes `s` as a product with
+    # the rule's one reciprocal, so reverse mode, which drops the value, divides once per row).
+    s, s_for_slope, grad_q, grad_p = _sin_sq_and_gradients(*primals)
+    zero = s_for_slope == 0
+    slope = jnp.where(zero, 0.0, 4.0 * lax.rsqrt(jnp.where(zero, 1.0, _CHORDAL_SQ_PER_SIN_SQ * s_for_slope)))
+    return sqrt0(_CHORDAL_SQ_PER_SIN_SQ * s), slope * _contract(grad_q, grad_p, *tangents)
+
+
+def _contract(grad_q, grad_p, dq, dp):
+    # whole rows: reverse mode transposes this into one broadcast product per cotangent, written
+    # row by row (per-component coefficients transposed into pads summed over column slices)
+    return jnp.sum(grad_q * dq, axis=-1) + jnp.sum(grad_p * dp, axis=-1)
+
+
+def _sin_sq_and_gradients(q, p):
+    """`(s, s', ∂s/∂q, ∂s/∂p)` for `s = 1 − ⟨q, p⟩²/(‖q‖²‖p‖²)`, the gradients as `(..., 4)` rows.
+
+    `s` is `_sin_sq_parts`'s value bit for bit; `s'` the same up to one rounding, a product with
+    the rule's reciprocal instead of a divide (for factors that reverse mode needs, where the
+    value itself is dropped).
+
+    With `d = q − c p` (`c = sign⟨q, p⟩`) and `g = 2⟨q, p⟩/(‖q‖²‖p‖²)`,
     `∂s/∂q = |g| (d − ⟨d, q⟩ q/‖q‖²)` and `∂s/∂p = −g (d − ⟨d, p⟩ p/‖p‖²)`, on the rescaled
-    components (times their scale `2^-k`).
+    components `q·2^-kq`, `p·2^-kp` (times their scale `2^-k`).
 
     `d` is exactly 0 at a match (`p` bit-identical to `±q` after the rescale, which makes `2q`
     identical to `q`), and with it both gradients, whatever XLA contracts into fused
-    multiply-adds. Per row this is two dot products and four divides' worth of factors, then
-    `a d − b c` per component: autodiff of the value ran chordal's gradient at ~30x its forward,
-    a rule built on `vec(p q*)` (cross products per component) at ~20x, this one at about half
-    of that (benchmarks/results/ab_hostile_cpu.md). Differentiable again (Hessians).
+    multiply-adds. Per row: two dot products, one divide, six factors, then `a d − b x` on
+    whole rows, `d` rebuilt from the `(..., 4)` inputs as `q·2^-kq − c·2^-kp·p` (both products
+    exact, so a fused multiply-add rounds nothing and `d` stays exactly 0). Autodiff of the
+    value ran chordal's gradient at ~30x its forward, a rule built on `vec(p q*)` at ~20x, the
+    rule on components at ~13x, this one at about half of that
+    (benchmarks/results/ab_hostile_cpu.md). Differentiable again (Hessians).
     """
-    (q, p), (dq, dp) = primals, tangents
     qr, pr = C.unstack(q), C.unstack(p)
-    (sq, uq), (sp, up) = (power_of_two_scale(functools.reduce(jnp.maximum, [jnp.abs(x) for x in r])) for r in (qr, pr))
+    (sq, _), (sp, _) = (power_of_two_scale(functools.reduce(jnp.maximum, [jnp.abs(x) for x in r])) for r in (qr, pr))
     qc, pc = [x * sq for x in qr], [x * sp for x in pr]
     dot = C.dot(qc, pc)
     c = jnp.where(dot < 0, -1.0, 1.0).astype(dot.dtype)
     d = [x - c * y for x, y in zip(qc, pc)]
     nq, np_ = C.sumsq(*qc), C.sumsq(*pc)
-    g = 2.0 * dot / (nq * np_)
-    aq, bq = jnp.abs(g) / uq, jnp.abs(g) * C.dot(d, qc) / (nq * uq)
-    ap, bp = -g / up, -g * C.dot(d, pc) / (np_ * up)
-    grad_q = tuple(aq * di - bq * x for di, x in zip(d, qc))
-    grad_p = tuple(ap * di - bp * x for di, x in zip(d, pc))
-    # the value from this rule's own scaled components (the same numbers as `_sin_sq_parts`):
-    # calling `_sin_sq_half` again rescaled both inputs a second time, and with its zero test
-    # the gradient ran 2x slower (benchmarks/ab_hostile.py)
-    return _sin_sq_scaled(qc, pc, nq * np_), C.row_dot(grad_q, dq) + C.row_dot(grad_p, dp)
+    r = 1.0 / (nq * np_)  # the one divide: XLA:CPU gives each divide its own loop over the inputs
+    g = 2.0 * dot * r
+    # `2^-k` is `1/2^k` exactly, so multiplying by it is dividing by the unscale
+    # (the factors carry one 2^-k each: 2^-2k overflows float32 for inputs below ~1e-19)
+    aq, bq = jnp.abs(g) * sq, jnp.abs(g) * C.dot(d, qc) * np_ * r * sq
+    ap, bp = -g * sp, -g * C.dot(d, pc) * nq * r * sp
+    col = lambda x: x[..., None]  # noqa: E731
+    q_row, p_row = q * col(sq), p * col(sp)
+    d_row = q_row - col(c) * p_row
+    grad_q = col(aq) * d_row - col(bq) * q_row
+    grad_p = col(ap) * d_row - col(bp) * p_row
+    # the value from these scaled components (the same numbers as `_sin_sq_parts`): calling
+    # `_sin_sq_half` again rescaled both inputs a second time, and with its zero test the
+    # gradient ran 2x slower (benchmarks/ab_hostile.py)
+    _, v = C.relative_vector(qc, pc)
+    s_product = jnp.where(r == jnp.inf, jnp.nan, C.sumsq(*v) * r)
+    return _sin_sq_scaled(qc, pc, nq * np_), s_product, grad_q, grad_p
 
 
 @public()
@@ -164,7 +208,7 @@ def chordal(q: ArrayLike, p: ArrayLike) -> Scalar:
         >>> print(jq.losses.chordal(a, jq.identity()).round(5))  # 2√2
         2.82843
     """
-    return sqrt0(_CHORDAL_SQ_PER_SIN_SQ * _sin_sq_half(*quats("losses.chordal", q=q, p=p)))
+    return _chordal(*quats("losses.chordal", q=q, p=p))
 
 
 @public()

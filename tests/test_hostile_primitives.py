@@ -110,9 +110,14 @@ def test_extreme_magnitudes_homogeneous_functions(dtype):
     qm = jnp.asarray(mid[..., None] * Q, dtype)
     assert_close(jq.inverse(qm) * jnp.asarray(mid, dtype)[..., None],
                  np.broadcast_to(jq.conjugate(jnp.asarray(Q, dtype)), qm.shape), 8 * _eps(dtype))
-    pm = jnp.asarray(mid[..., None] * P, dtype)
-    assert_quat_close(jq.difference(qm, pm), np.broadcast_to(jq.difference(jnp.asarray(Q, dtype), jnp.asarray(P, dtype)), qm.shape),
-                      16 * _eps(dtype))
+    # difference(s a, s b) = difference(a, b), of order one, at every magnitude (it went through
+    # a⁻¹, subnormal and flushed to 0 beyond ~2^126 in float32: the rotation was lost)
+    p = jnp.asarray(s[..., None] * P, dtype)
+    unit = np.broadcast_to(jq.difference(jnp.asarray(Q, dtype), jnp.asarray(P, dtype)), q.shape)
+    assert_quat_close(jq.difference(q, p), unit, 16 * _eps(dtype))
+    assert_quat_close(jax.jit(jq.difference)(q, p), unit, 16 * _eps(dtype))
+    assert_quat_close(jq.difference(qm, jnp.asarray(P, dtype)) * jnp.asarray(mid, dtype)[..., None],
+                      np.broadcast_to(unit[:1], qm.shape), 16 * _eps(dtype))
 
 
 def test_extreme_magnitudes_matrices(dtype):

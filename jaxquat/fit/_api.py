@@ -181,7 +181,10 @@ _fit_jit = eqx.filter_jit(_fit)
 
 
 def _check_options(fn, solver, weights, loss_scale, irls_steps, init):
-    """The checks that need values: raised here, outside the jitted fit, when the values are known."""
+    """The checks that need values: raised here, outside the jitted fit, when the values are known.
+
+    Returns `irls_steps` as an `int` (a static argument: one compiled program for 3 and
+    `np.int64(3)`)."""
     fn = f"fit.{fn}"
     if init is not None and isinstance(solver, str) and solver == "closed":
         raise ValueError(f"jaxquat.{fn}: `init` is the start of an iterative solver; the closed form "
@@ -191,6 +194,7 @@ def _check_options(fn, solver, weights, loss_scale, irls_steps, init):
         raise ValueError(f"jaxquat.{fn}: `irls_steps` must be an int >= 0, got {irls_steps!r}.")
     check_positive(fn, "loss_scale", loss_scale)
     check_nonnegative(fn, "weights", weights)
+    return int(irls_steps)
 
 
 _COMMON_DOC = """
@@ -257,8 +261,7 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
         >>> print(jq.angle(res.quaternion), res.converged, res.degenerate)
         0.5 True False
     """
-    _check_options("rotation", solver, weights, loss_scale, irls_steps, init)
-    irls_steps = int(irls_steps)  # a static argument: one compiled program for 3 and np.int64(3)
+    irls_steps = _check_options("rotation", solver, weights, loss_scale, irls_steps, init)
     source, target, weights, init = as_arrays(source, target, weights, init)
     return _fit_jit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
@@ -283,8 +286,7 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
         >>> print(res.quaternion.shape, bool(jnp.allclose(res.scale, 2.0, atol=1e-4)))
         (1000, 4) True
     """
-    _check_options("pose", solver, weights, loss_scale, irls_steps, init)
-    irls_steps = int(irls_steps)  # a static argument: one compiled program for 3 and np.int64(3)
+    irls_steps = _check_options("pose", solver, weights, loss_scale, irls_steps, init)
     source, target, weights, init = as_arrays(source, target, weights, init)
     return _fit_jit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
