@@ -27,6 +27,7 @@ from nbclient.exceptions import CellExecutionError
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
+_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 # Metadata key of an error that no cell holds as its output (a timeout, a dead kernel).
 _FAILURE = "jaxquat_execution_failure"
 
@@ -61,9 +62,11 @@ def _execute(path: Path) -> nbformat.NotebookNode:
         # The kernel is started as `python`: make that this interpreter (the test environment).
         "PATH": os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""),
         "MPLBACKEND": "module://matplotlib_inline.backend_inline",
-        # XLA's defaults, as a reader's kernel has: neither the suite's fast-compile flags
-        # (conftest.py) nor anything else a test may have put in XLA_FLAGS.
-        "XLA_FLAGS": "",
+        # The suite's fast-compile flags (conftest.py) and nothing else a test may have put in
+        # XLA_FLAGS (a device count): they change how XLA:CPU optimises, not which code the
+        # notebook runs, and took the six notebooks from ~200 s to ~150 s on 2 cores. (A
+        # reader's kernel has XLA's defaults, as `python docs/make_figures.py` does.)
+        "XLA_FLAGS": _FAST_COMPILE,
     }
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)

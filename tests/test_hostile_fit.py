@@ -3,6 +3,8 @@ test per item, and hypothesis strategies of hostile data with property oracles (
 scale equivariance, NaN ⇒ converged False). Iterative solvers are costly to compile, so each one
 is tested in two programs: one jitted batch of every hostile case, and the zero-point problem."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -129,23 +131,23 @@ def test_irls_steps_takes_numpy_integers_but_not_floats_or_bools():
 @pytest.mark.parametrize("solver", ["jaxopt-gauss-newton"])
 def test_gradient_in_the_weights_through_jaxopt_robust_fits(x64, solver):
     # Regression: jaxopt's implicit differentiation met the loss scale as a closed-over tracer and
-    # raised "No constant handler for type DynamicJaxprTracer". Oracle: optimistix's implicit
-    # gradient of the same optimum (Gauss–Newton), and central differences.
+    # raised "No constant handler for type DynamicJaxprTracer". Oracle: central differences of
+    # the fitted optimum in every weight (one batched forward fit; an optimistix implicit
+    # gradient as a second oracle compiled for ~30 s more).
     src, tgt = jnp.asarray(SRC, jnp.float64), jnp.asarray(TGT, jnp.float64)
     w = jnp.linspace(0.5, 2.0, len(SRC))
     probe = jnp.arange(1.0, 5.0)
 
-    def f(solver):
-        return lambda v: jnp.sum(jq.fit.pose(src, tgt, v, solver=solver, loss="geman-mcclure", loss_scale=0.5,
-                                             atol=1e-13, rtol=1e-13).quaternion * probe)
+    def f(v):
+        return (jq.fit.pose(src, tgt, v, solver=solver, loss="geman-mcclure", loss_scale=0.5,
+                            atol=1e-13, rtol=1e-13).quaternion @ probe)
 
-    g = np.asarray(jax.grad(f(solver))(w))
-    oracle = np.asarray(jax.grad(f("gauss-newton"))(w))
-    np.testing.assert_allclose(g, oracle, atol=1e-7, rtol=1e-5)
-    e = np.zeros(len(SRC))
-    e[3] = 1e-6
-    fd = (float(f("gauss-newton")(w + e)) - float(f("gauss-newton")(w - e))) / 2e-6
-    np.testing.assert_allclose(g[3], fd, atol=1e-6, rtol=1e-4)
+    g = np.asarray(jax.grad(f)(w))
+    h = 1e-6 * np.eye(len(SRC))
+    both = np.asarray(f(jnp.concatenate([w[None] + h, w[None] - h])))
+    fd = (both[: len(SRC)] - both[len(SRC):]) / 2e-6
+    assert np.abs(g).max() > 1e-3  # the weights matter: a zero gradient would be wrong
+    np.testing.assert_allclose(g, fd, atol=1e-6, rtol=1e-4)
 
 
 def test_invalid_values_under_jit_are_nan_and_unconverged():
@@ -441,14 +443,18 @@ def test_property_mean_padded_equals_dropped_and_is_scale_invariant(dtype, expon
         assert_quat_close(np.asarray(out, np.float64), ref, 2e-2 if dtype == "float16" else 1e-5)
 
 
+@functools.cache
+def _interpolation_fn(method):
+    # one compiled program per method, not per example (a fresh jit per example compiled 20 times)
+    return jax.jit(lambda t: (jq.interpolate(t, KQ, QUERY, method=method), jq.angular_velocity(t, KQ, QUERY, method=method)))
+
+
 @settings(max_examples=20)
 @given(st.lists(st.floats(0.05, 2.0), min_size=4, max_size=4), st.permutations(range(4)),
        st.sampled_from(["slerp", "squad", "spline"]))
 def test_property_interpolation_is_nan_or_raises_for_unsorted_times(gaps, order, method):
     times = np.cumsum(gaps)[list(order)]
-    run = jax.jit(lambda t: (jq.interpolate(t, KQ, QUERY, method=method),
-                             jq.angular_velocity(t, KQ, QUERY, method=method)))
-    out, omega = run(jnp.asarray(times, jnp.float32))
+    out, omega = _interpolation_fn(method)(jnp.asarray(times, jnp.float32))
     if list(order) == sorted(order):
         assert _finite(out) and _finite(omega)
         assert_quat_close(out, jq.interpolate(times, KQ, QUERY, method=method), 1e-6)

@@ -9,8 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 SCRIPT = Path(__file__).with_name("sharding_check.py")
 
 
@@ -23,11 +21,13 @@ def test_the_suite_itself_runs_on_one_host_device():
     assert jax.local_device_count() == 1
 
 
-@pytest.mark.parametrize("axis_type", ["Explicit", "Auto"])
-def test_batched_functions_on_four_host_devices(axis_type):
+def test_batched_functions_on_four_host_devices():
+    # both mesh types (Explicit and Auto sharding) in one subprocess: the references are shared
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
     env = {**os.environ, "XLA_FLAGS": flags.strip(), "JAX_PLATFORMS": "cpu"}
-    run = subprocess.run([sys.executable, str(SCRIPT), axis_type], capture_output=True, text=True, env=env, timeout=600)
+    run = subprocess.run([sys.executable, str(SCRIPT), "Explicit", "Auto"], capture_output=True, text=True, env=env,
+                         timeout=900)
     assert run.returncode == 0, run.stdout + run.stderr
-    lines = [line for line in run.stdout.splitlines() if line.startswith(axis_type)]
-    assert len(lines) == 12, run.stdout  # every case reported "equal, sharded, no all-gather"
+    for axis_type in ("Explicit", "Auto"):
+        lines = [line for line in run.stdout.splitlines() if line.startswith(axis_type + " ")]
+        assert len(lines) == 12, run.stdout  # every case reported "equal, sharded, no all-gather"
