@@ -73,6 +73,10 @@ OPS = {
     "grad power": (lambda jq: _grad(jq.power), "q0 t w4"),
     "grad to_rotvec": (lambda jq: _grad(jq.to_rotvec), "q0 w3"),
     "grad slerp": (lambda jq: _grad(jq.slerp), "q0 q1 t w4"),
+    "difference": (lambda jq: jq.difference, "q0 q1"),
+    "grad difference": (lambda jq: _grad(jq.difference), "q0 q1 w4"),
+    "losses.quaternion_distance": (lambda jq: jq.losses.quaternion_distance, "q0 q1"),
+    "grad losses.quaternion_distance": (lambda jq: _grad(jq.losses.quaternion_distance), "q0 q1 w"),
 }
 
 

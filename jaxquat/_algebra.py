@@ -226,18 +226,19 @@ def difference(a: ArrayLike, b: ArrayLike) -> Quat:
         0.75
     """
     a, b = quats("difference", a=a, b=b)
-    *ac, ua = rescale(*C.unstack(a))
+    ac, for_norm, _, scale_a = rescale_split(*C.unstack(a))  # one fused loop (see rescale_split)
     *bc, ub = rescale(*C.unstack(b))
     # b a⁻¹ = (bc ac⁻¹) · 2^(kb − ka) on the rescaled components: a⁻¹ itself is subnormal, which
-    # XLA:CPU flushes to 0, for float32 ‖a‖ > 2^126 (the rotation was lost). Powers of two scale
-    # exactly, so elsewhere this is bit for bit `multiply(b, inverse(a))`, whose roundings it
-    # keeps: a product formed as `bc ac*` (vec exactly 0 at a == b) changed which values reach
-    # power's series at a match, and a jitted Hessian of the algebraic slerp there came out
-    # wrong when compiled at XLA's optimisation level 0 (the test suite's setting).
-    n = C.sumsq(*ac)
+    # XLA:CPU flushes to 0, for float32 ‖a‖ > 2^126 (the rotation was lost). `ac⁻¹` keeps the
+    # form `ac* (1/‖ac‖²)`: a product formed as `(bc ac*)/‖ac‖²` is exactly 0 in its vector part
+    # at a == b, which changed which values reach power's series there, and a jitted Hessian of
+    # the algebraic slerp at q0 == q1 came out wrong when compiled at XLA's optimisation level 0
+    # (the test suite's setting; right at the default level). One reciprocal, not four divides:
+    # XLA:CPU gives each divide its own loop over the input.
+    r = 1.0 / C.sumsq(*for_norm)
     aw, ax, ay, az = ac
-    inv = (aw / n, -ax / n, -ay / n, -az / n)
-    return C.stack(*C.hamilton(bc, inv)) * (ub / ua)[..., None]
+    inv = (aw * r, -ax * r, -ay * r, -az * r)
+    return C.stack(*C.hamilton(bc, inv)) * (ub * scale_a)[..., None]
 
 
 @public()
