@@ -13,7 +13,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
 from ._public import public
-from ._safe import abs0, atan2_nonneg, atan_ratio_series, inverse_norm, rescale, rescale_split, series_threshold, sqrt0
+from ._safe import abs0, atan2_nonneg, atan_ratio_series, rescale, rescale_split, series_threshold, sqrt0
 from ._shapes import as_floats, float_dtype, prepare, quats
 
 Quat = Float[Array, "*batch 4"]
@@ -74,9 +74,13 @@ def normalize(q: ArrayLike) -> Quat:
         [0. 0. 0. 1.]
     """
     q = quats("normalize", q=q)
-    c = C.unstack(q)
-    r = inverse_norm(*c)
-    return C.stack(*(r * ci for ci in c))
+    # the rescaled components times 1/‖c 2^-k‖, not the raw ones times 1/‖c‖: that reciprocal
+    # is subnormal, flushed to 0 by XLA:CPU, for float32 norms above 2^126 (normalize gave 0)
+    # (a divide per component by the materialised norm: `1/sqrt` became a cheap `rsqrt` that
+    # XLA:CPU recomputed in the output loop once per component, 3x slower)
+    c, for_norm, _, _ = rescale_split(*C.unstack(q))
+    n = jnp.sqrt(C.sumsq(*for_norm))
+    return C.stack(*(ci / n for ci in c))
 
 
 @public()

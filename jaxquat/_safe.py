@@ -314,22 +314,6 @@ def rescale(*components):
     return (*(c * scale for c in components), unscale)
 
 
-def inverse_norm(*components):
-    """`1 / ‖c‖` at any magnitude: `2^-k / ‖c 2^-k‖` (with `rescale`'s `2^-k`).
-
-    The cheap form of the rescale for kernels that only need the unit vector `c / ‖c‖`: the
-    scaled components feed one sum of squares, so XLA:CPU computes this in one fusion ending in
-    the divide and the kernel multiplies the raw components by it; handing the scaled components
-    themselves to several consumers made XLA materialise each of them (rotate ran 3-4x slower).
-    `2c` gives exactly half of `c`'s value, so `c · inverse_norm(c)` is bit-identical for both.
-    """
-    info = jnp.finfo(components[0].dtype)
-    magnitude_mask = (1 << (info.bits - 1)) - 1  # all bits but the sign
-    bits = (lax.bitcast_convert_type(lax.stop_gradient(c), _INT[info.bits]) & magnitude_mask for c in components)
-    scale, _ = _scale_from_bits(functools.reduce(jnp.maximum, bits), info)
-    return scale / jnp.sqrt(functools.reduce(jnp.add, ((c * scale) ** 2 for c in components)))
-
-
 def power_of_two_scale(big):
     """`(2^-k, 2^k)` bringing `big ≥ 0` to [1, 2) (see `rescale`); constants for autodiff."""
     info = jnp.finfo(big.dtype)

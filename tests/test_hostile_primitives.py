@@ -120,6 +120,16 @@ def test_extreme_magnitudes_homogeneous_functions(dtype):
                       np.broadcast_to(unit[:1], qm.shape), 16 * _eps(dtype))
 
 
+def test_normalize_in_the_top_binades(dtype):
+    # 1/‖q‖ is subnormal above 2^126 in float32 (flushed to 0 by XLA:CPU): normalize returned 0
+    fi = jnp.finfo(dtype)
+    s = np.array([float(fi.max) / 2.5, 2.0 ** (fi.maxexp - 1)])[:, None, None]
+    q = jnp.asarray(s * Q, dtype)
+    unit = np.broadcast_to(Q / np.linalg.norm(Q, axis=-1, keepdims=True), q.shape)
+    for out in (jq.normalize(q), jax.jit(jq.normalize)(q)):
+        assert_close(out, unit, 4 * _eps(dtype))
+
+
 def test_extreme_magnitudes_matrices(dtype):
     # a positive multiple of a rotation is not a rotation: its nearest rotation is the rotation
     s = magnitudes(dtype)[1:]  # 64 tiny times an entry of a rotation matrix may be subnormal (flushed)
