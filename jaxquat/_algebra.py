@@ -74,10 +74,9 @@ def normalize(q: ArrayLike) -> Quat:
         [0. 0. 0. 1.]
     """
     q = quats("normalize", q=q)
-    # the rescaled components times 1/‖c 2^-k‖, not the raw ones times 1/‖c‖: that reciprocal
-    # is subnormal, flushed to 0 by XLA:CPU, for float32 norms above 2^126 (normalize gave 0)
-    # (a divide per component by the materialised norm: `1/sqrt` became a cheap `rsqrt` that
-    # XLA:CPU recomputed in the output loop once per component, 3x slower)
+    # The rescaled components divided by their norm. The raw ones times `1/‖q‖` gave 0 for
+    # float32 norms above 2^126 (that reciprocal is subnormal, flushed by XLA:CPU); a product
+    # with `1/sqrt` ran 3x slower (XLA:CPU made it an `rsqrt` recomputed per output component).
     c, for_norm, _, _ = rescale_split(*C.unstack(q))
     n = jnp.sqrt(C.sumsq(*for_norm))
     return C.stack(*(ci / n for ci in c))

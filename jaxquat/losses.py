@@ -155,8 +155,8 @@ def _sin_sq_and_gradients(q, p):
     whole rows, `d` rebuilt from the `(..., 4)` inputs as `q·2^-kq − c·2^-kp·p` (both products
     exact, so a fused multiply-add rounds nothing and `d` stays exactly 0). Autodiff of the
     value ran chordal's gradient at ~30x its forward, a rule built on `vec(p q*)` at ~20x, the
-    rule on components at ~13x, this one at about half of that
-    (benchmarks/results/ab_hostile_cpu.md). Differentiable again (Hessians).
+    rule on components at ~13x, this one at ~4-6x (0.4-0.5x the rule on components in
+    interleaved runs, benchmarks/results/ab_hostile_cpu.md). Differentiable again (Hessians).
     """
     qr, pr = C.unstack(q), C.unstack(p)
     (sq, _), (sp, _) = (power_of_two_scale(functools.reduce(jnp.maximum, [jnp.abs(x) for x in r])) for r in (qr, pr))
