@@ -314,6 +314,17 @@ def rescale(*components):
     return (*(c * scale for c in components), unscale)
 
 
+def rescale_with_scale(*components):
+    """`rescale`'s `(*scaled, 2^k)` and also `2^-k`, for derivative rules that divide by `2^k`.
+
+    Multiplying by `2^-k` is that divide exactly (wherever `q` is non-zero; the zero quaternion
+    is NaN either way), and XLA:CPU gave each divide by `2^k` its own loop over the input.
+    """
+    *scaled, unscale = rescale(*components)
+    scale, _ = power_of_two_scale(functools.reduce(jnp.maximum, [jnp.abs(c) for c in components]))
+    return (*scaled, unscale, scale)
+
+
 def power_of_two_scale(big):
     """`(2^-k, 2^k)` bringing `big ≥ 0` to [1, 2) (see `rescale`); constants for autodiff."""
     info = jnp.finfo(big.dtype)
@@ -441,7 +452,8 @@ def homogeneous_factor(factor):
     subnormal, flushed to zero, for components above ~1e37). The derivative rule is
     `dK_s = ⟨G, dq⟩`, `G = [B, A v_s]` with per-row `A = 2 ∂K/∂n2 · 2^-k`, `B = ∂K/∂w · 2^-k`, the
     partials by forward-mode autodiff of `K` on `half_angle_ratio_fast` (the same function,
-    multiply-only derivatives) and ending in the divide by `2^k`. `G` is built in the row layout
+    multiply-only derivatives) times `2^-k` (`rescale_with_scale`: a divide by `2^k` was a loop
+    of its own). `G` is built in the row layout
     from broadcasts of `A` and `B`, so XLA:CPU writes `A` and `B` out once and the transpose
     `G · ct` is one elementwise loop over the `(..., 4)` cotangent (autodiff through the kernel,
     and a rule stacking `fn`'s partials per input, recomputed the whole kernel inside the cotangent's
@@ -450,25 +462,25 @@ def homogeneous_factor(factor):
     """
 
     def _parts(q):
-        ws, *vs, unscale = rescale(*(q[..., i] for i in range(4)))
-        return functools.reduce(jnp.add, (c * c for c in vs)), ws, unscale
+        ws, *vs, unscale, scale = rescale_with_scale(*(q[..., i] for i in range(4)))
+        return functools.reduce(jnp.add, (c * c for c in vs)), ws, unscale, scale
 
     @jax.custom_jvp
     def k_of(q):
-        n2, ws, _ = _parts(q)
+        n2, ws, _, _ = _parts(q)
         return factor(n2, ws, half_angle_ratio)
 
     @k_of.defjvp
     def _k_jvp(primals, tangents):
         (q,), (dq,) = primals, tangents
-        n2, ws, unscale = _parts(q)
+        n2, ws, _, scale = _parts(q)
         fast = lambda n2, w: factor(n2, w, half_angle_ratio_fast)  # noqa: E731
         one, zero = jnp.ones_like(n2), jnp.zeros_like(n2)
         k_n2 = jax.jvp(fast, (n2, ws), (one, zero))[1]
         k_w = jax.jvp(fast, (n2, ws), (zero, one))[1]
-        a, b = 2.0 * k_n2 / unscale, k_w / unscale
+        a, b = 2.0 * k_n2 * scale, k_w * scale  # `· 2^-k`: see rescale_with_scale
         first = jnp.arange(4) == 0
-        g = jnp.where(first, b[..., None], a[..., None] * (q / unscale[..., None]))  # [B, A v_s]
+        g = jnp.where(first, b[..., None], a[..., None] * (q * scale[..., None]))  # [B, A v_s]
         return k_of(q), jnp.sum(g * dq, axis=-1)
 
     return functools.wraps(factor)(k_of)
@@ -502,6 +514,6 @@ def _log_power_of_two(p):
 @log_norm.defjvp
 def _log_norm_jvp(primals, tangents):
     (q,), (dq,) = primals, tangents
-    *qs, unscale = rescale(*(q[..., i] for i in range(4)))
+    *qs, unscale, scale = rescale_with_scale(*(q[..., i] for i in range(4)))
     c = 1.0 / (functools.reduce(jnp.add, (c * c for c in qs)) * unscale)
-    return log_norm(q), jnp.sum(c[..., None] * (q / unscale[..., None]) * dq, axis=-1)
+    return log_norm(q), jnp.sum(c[..., None] * (q * scale[..., None]) * dq, axis=-1)
