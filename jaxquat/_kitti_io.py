@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._trajectory_io import MAX_COORDINATE, TrajectoryFileError, _check_text, _is_float, _read_bytes
+from ._trajectory_io import TrajectoryFileError, _check_text, _read_bytes, check_position, not_a_number
 
 # KITTI's ground truth prints 7 significant digits, so its rotation blocks are orthonormal to
 # ~1e-6; anything much further off is not a rotation (a transposed file, a scaled estimate).
@@ -61,18 +61,14 @@ def _parse_row(path, number, text):
     try:
         values = np.array([float(f) for f in fields])
     except ValueError:
-        bad = next(f for f in fields if not _is_float(f))
-        shown = repr(bad[:40]) + ("..." if len(bad) > 40 else "")  # as the TUM reader: never a whole line
-        raise TrajectoryFileError(f"{path}:{number}: not a number: {shown}") from None
+        raise not_a_number(path, number, fields) from None  # as the TUM reader: never a whole line
     if len(values) != 12:
         raise TrajectoryFileError(
             f"{path}:{number}: expected 12 values (a 3×4 pose matrix, row-major), got {len(values)}"
         )
     if not np.all(np.isfinite(values)):
         raise TrajectoryFileError(f"{path}:{number}: non-finite value")
-    if np.max(np.abs(values.reshape(3, 4)[:, 3])) > MAX_COORDINATE:
-        raise TrajectoryFileError(f"{path}:{number}: position beyond ±{MAX_COORDINATE:g} "
-                                  "(it would overflow when squared)")
+    check_position(path, number, values.reshape(3, 4)[:, 3])
     r = values.reshape(3, 4)[:, :3]
     off = np.abs(r.T @ r - np.eye(3)).max()
     if off > _ORTHONORMAL_TOL or np.linalg.det(r) <= 0:

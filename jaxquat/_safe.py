@@ -305,13 +305,8 @@ def rescale(*components):
     Returns:
         The scaled components, then `unscale = 2^k` (multiply a homogeneous result by it).
     """
-    info = jnp.finfo(components[0].dtype)
-    itype = _INT[info.bits]
-    # max |c| on the bit patterns (sign bit cleared): integer max is one instruction, where a float
-    # maximum with NaN semantics is a compare-and-select chain (measured 4x slower in rotate)
-    bits = (lax.bitcast_convert_type(lax.stop_gradient(c), itype) & ((1 << (info.bits - 1)) - 1) for c in components)
-    scale, unscale = _scale_from_bits(functools.reduce(jnp.maximum, bits), info)
-    return (*(c * scale for c in components), unscale)
+    *scaled, unscale, _ = rescale_with_scale(*components)
+    return (*scaled, unscale)
 
 
 def rescale_with_scale(*components):
@@ -320,9 +315,13 @@ def rescale_with_scale(*components):
     Multiplying by `2^-k` is that divide exactly (wherever `q` is non-zero; the zero quaternion
     is NaN either way), and XLA:CPU gave each divide by `2^k` its own loop over the input.
     """
-    *scaled, unscale = rescale(*components)
-    scale, _ = power_of_two_scale(functools.reduce(jnp.maximum, [jnp.abs(c) for c in components]))
-    return (*scaled, unscale, scale)
+    info = jnp.finfo(components[0].dtype)
+    itype = _INT[info.bits]
+    # max |c| on the bit patterns (sign bit cleared): integer max is one instruction, where a float
+    # maximum with NaN semantics is a compare-and-select chain (measured 4x slower in rotate)
+    bits = (lax.bitcast_convert_type(lax.stop_gradient(c), itype) & ((1 << (info.bits - 1)) - 1) for c in components)
+    scale, unscale = _scale_from_bits(functools.reduce(jnp.maximum, bits), info)
+    return (*(c * scale for c in components), unscale, scale)
 
 
 def power_of_two_scale(big):

@@ -141,20 +141,30 @@ def _parse_precise(path: Path, text: str, fmt: str):
         except ValueError:
             if fmt == "csv" and not rows and number == 1:
                 continue  # header
-            bad = next(f for f in fields if not _is_float(f)).strip()
-            shown = repr(bad[:40]) + ("..." if len(bad) > 40 else "")
-            raise TrajectoryFileError(f"{path}:{number}: not a number: {shown}") from None
+            raise not_a_number(path, number, fields) from None
         if len(values) != 8:
             raise TrajectoryFileError(f"{path}:{number}: expected 8 values ({COLUMNS}), got {len(values)}")
         if not np.all(np.isfinite(values)):
             raise TrajectoryFileError(f"{path}:{number}: non-finite value")
-        if np.max(np.abs(values[1:4])) > MAX_COORDINATE:
-            raise TrajectoryFileError(f"{path}:{number}: position beyond ±{MAX_COORDINATE:g} "
-                                      "(it would overflow when squared)")
+        check_position(path, number, values[1:4])
         if not any(values[4:]):
             raise TrajectoryFileError(f"{path}:{number}: zero quaternion")
         rows.append(values)
     return np.array(rows, dtype=np.float64).reshape(-1, 8)
+
+
+def not_a_number(path, number, fields) -> TrajectoryFileError:
+    """The error for a line with a field that is not a number, echoing at most 40 characters of it."""
+    bad = next(f for f in fields if not _is_float(f)).strip()
+    shown = repr(bad[:40]) + ("..." if len(bad) > 40 else "")
+    return TrajectoryFileError(f"{path}:{number}: not a number: {shown}")
+
+
+def check_position(path, number, xyz) -> None:
+    """Positions beyond ±MAX_COORDINATE are an error (their squares overflow in the metrics)."""
+    if np.max(np.abs(xyz)) > MAX_COORDINATE:
+        raise TrajectoryFileError(f"{path}:{number}: position beyond ±{MAX_COORDINATE:g} "
+                                  "(it would overflow when squared)")
 
 
 def _is_float(text: str) -> bool:

@@ -99,9 +99,16 @@ def _sin_sq_parts(q, p):
 
 def _sin_sq_scaled(qc, pc, den):
     """`‖vec(p q*)‖² / den` on rescaled components, `den = ‖qc‖²‖pc‖²`; NaN where `den` is 0."""
-    _, v = C.relative_vector(qc, pc)
+    return _sin_sq_ratio(_vec_sq(qc, pc), den)
+
+
+def _vec_sq(qc, pc):
+    return C.sumsq(*C.relative_vector(qc, pc)[1])
+
+
+def _sin_sq_ratio(v2, den):
     # a zero `p` left `vec((p ∓ q) q*)` non-zero: `v²/0` was inf (chordal(q, 0) = inf), not NaN
-    return jnp.where(den == 0, jnp.nan, C.sumsq(*v) / den)
+    return jnp.where(den == 0, jnp.nan, v2 / den)
 
 
 @jax.custom_jvp
@@ -179,9 +186,9 @@ def _sin_sq_and_gradients(q, p):
     # the value from these scaled components (the same numbers as `_sin_sq_parts`): calling
     # `_sin_sq_half` again rescaled both inputs a second time, and with its zero test the
     # gradient ran 2x slower (benchmarks/ab_hostile.py)
-    _, v = C.relative_vector(qc, pc)
-    s_product = jnp.where(r == jnp.inf, jnp.nan, C.sumsq(*v) * r)
-    return _sin_sq_scaled(qc, pc, nq * np_), s_product, grad_q, grad_p
+    v2 = _vec_sq(qc, pc)
+    s_product = jnp.where(r == jnp.inf, jnp.nan, v2 * r)
+    return _sin_sq_ratio(v2, nq * np_), s_product, grad_q, grad_p
 
 
 @public()
