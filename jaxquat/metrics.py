@@ -23,7 +23,10 @@ translations of RPE are expanded bilinearly (`p* q − p'* q' = (p − p')* q + 
 normalised quaternions are differenced as `â − b̂ = (a − b)/‖a‖ + b (‖b‖ − ‖a‖)/(‖a‖‖b‖)`. Where
 `est == ref` these vectors are exactly zero whatever the compiler does (products with an exact
 zero stay zero under fused multiply-adds, which break grouping tricks that rely on identical
-products cancelling).
+products cancelling). The norms are taken as `hypot` takes them, on the vector rescaled by a
+power of two, and `stats`' rmse and std on the errors rescaled likewise: translations from 1e-30
+to 1e35 in float32 give the right errors (their squares overflowed above 1.8e19, which gave inf,
+and underflowed below 1e-19, which gave 0).
 
 **Subgradient policy.** Translation, rotation angle and full error are norms, with a cone at a
 perfect match; there the gradient is 0 (the minimal-norm subgradient), exactly, under `jit` too,
@@ -45,13 +48,14 @@ import operator
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
 from . import fit as _fit
 from . import pose as _pose
 from ._algebra import conjugate, multiply, normalize, rotate
-from ._safe import atan2_nonneg, rescale, sqrt0
+from ._safe import atan2_nonneg, power_of_two_scale, rescale, rescale_with_scale, safe_norm, sqrt0
 from ._shapes import as_floats, batch_shape
 
 Poses = Float[Array, "*batch n 7"]
@@ -147,13 +151,24 @@ def _relation(relation, d, s, u):
     vector (its norm is the translation error).
     """
     if relation == "translation":
-        return sqrt0(_sumsq(u)[..., 0])
+        return safe_norm(u)  # rescaled: ‖u‖² overflows float32 above 1.8e19 and underflows below 1e-19
     d2, s2 = _sumsq(d)[..., 0], _sumsq(s)[..., 0]
     if relation == "rotation_angle":
         # ‖d‖ < ‖s‖ ⇔ ⟨a, b⟩ > 0: the shorter of the two arcs is the one of the double cover.
         near, far = jnp.minimum(d2, s2), jnp.maximum(d2, s2)
         return 4.0 * atan2_nonneg(sqrt0(near), jnp.sqrt(far))
-    return sqrt0(2.0 * d2 * s2 + _sumsq(u)[..., 0])  # "full": ‖R_E − I‖² + ‖t_E‖²
+    return _full_error(2.0 * d2 * s2, C.unstack(u))  # "full": ‖R_E − I‖² + ‖t_E‖²
+
+
+def _full_error(r2, u):
+    """`sqrt(r2 + ‖u‖²)` for a rotation part `r2 ≤ 8` and translation components `u`, at any magnitude.
+
+    As `hypot`: everything is scaled by the power of two `c` that brings `max(√r2, |uᵢ|)` to
+    [1, 2) and the root multiplied back (`r2` as `(r2 c) c`, which cannot overflow). `√r2` only
+    chooses `c` (a constant for autodiff), so no derivative of a square root at 0 is taken.
+    """
+    *cu, _, unscale, scale = rescale_with_scale(*u, jnp.sqrt(lax.stop_gradient(r2)))
+    return sqrt0((r2 * scale) * scale + C.sumsq(*cu)) * unscale
 
 
 @functools.partial(jax.jit, static_argnames=("relation",))
@@ -361,11 +376,15 @@ def _stats(e):
     sq = e * e
     mean = jnp.mean(e, axis=-1)
     centred = e - mean[..., None]
+    # the roots of mean squares are taken on errors scaled by the power of two that brings
+    # max |e| to [1, 2) (as `hypot`): e² of 1e20 overflows float32, and of 1e-20 underflows to 0
+    scale, unscale = power_of_two_scale(jnp.max(jnp.abs(e), axis=-1, keepdims=True))
+    rms = lambda x: sqrt0(jnp.mean(jnp.square(x * scale), axis=-1)) * unscale[..., 0]
     return {
-        "rmse": sqrt0(jnp.mean(sq, axis=-1)),
+        "rmse": rms(e),
         "mean": mean,
         "median": jnp.median(e, axis=-1),
-        "std": sqrt0(jnp.mean(centred * centred, axis=-1)),
+        "std": rms(centred),
         "min": jnp.min(e, axis=-1),
         "max": jnp.max(e, axis=-1),
         "sse": jnp.sum(sq, axis=-1),

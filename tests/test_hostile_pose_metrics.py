@@ -72,6 +72,48 @@ def test_metrics_extreme_magnitudes(dtype):
         np.testing.assert_allclose(out, ref, atol=2e-5 if dtype == jnp.float32 else 1e-12, err_msg=f"scale {s}")
 
 
+def _translation_scales(dtype):
+    return [1e20, 1e-20, 1e35, 1e-30] if dtype == jnp.float32 else [1e20, 1e-20, 1e300, 1e-300]
+
+
+def _homogeneous_outputs(T, B, pts):
+    """Outputs linear in the translations and points: `f(s·t, s·p) = s·f(t, p)` for any s > 0."""
+    e = jq.metrics.ape(T, B)
+    return jnp.concatenate([
+        jq.pose.apply(T, pts), jq.pose.apply(T[0], pts), jq.pose.inverse(T)[:, 4:],
+        jq.pose.compose(T, B)[:, 4:], jq.pose.difference(T, B)[:, 4:], jq.pose.log(T)[:, 3:],
+        jq.pose.exp(jq.pose.log(T))[:, 4:], jq.pose.interpolate(T, B, 0.3)[:, 4:],
+        jq.pose.from_dual_quaternion(jq.pose.to_dual_quaternion(T))[:, 4:],
+        jq.losses.pose_geodesic(T, B, rotation_weight=0.0)[:, None], e[:, None],
+        jq.metrics.rpe(T, B)[:, None],
+        jnp.broadcast_to(jnp.stack([jq.metrics.stats(e)[k] for k in ("rmse", "std", "mean")]), (K, 3)),
+    ], axis=-1)
+
+
+def test_extreme_translations(dtype):
+    """Translations (and points) from 1e-30 to 1e35 (float32), 1e±300 (float64): what is linear in
+    them scales exactly; the norms among them (`pose_geodesic`, `ape`, `rpe`, `stats`' rmse and std)
+    returned inf above 1.8e19 and 0 below 1e-19 in float32, where their squares overflowed or
+    underflowed. `"full"` errors `sqrt(r² + ‖u‖²)` keep both parts."""
+    T, B, pts = (jnp.asarray(x, dtype) for x in (POSES, POSES_B, PTS))
+    ref = np.asarray(_homogeneous_outputs(T, B, pts), np.float64)
+    rot = {f.__name__: np.asarray(f(T, B, relation="rotation_angle"), np.float64) for f in (jq.metrics.ape, jq.metrics.rpe)}
+    full = {f.__name__: np.asarray(f(T, B, relation="full"), np.float64) for f in (jq.metrics.ape, jq.metrics.rpe)}
+    tra = {"ape": ref[:, -5], "rpe": ref[:-1, -4]}
+    tol = 2e-5 if dtype == jnp.float32 else 1e-12
+    for s in _translation_scales(dtype):
+        S = jnp.asarray(s, dtype)
+        Ts, Bs = T.at[:, 4:].multiply(S), B.at[:, 4:].multiply(S)
+        out = np.asarray(_homogeneous_outputs(Ts, Bs, pts * S), np.float64)
+        np.testing.assert_allclose(out / s, ref, rtol=tol, atol=tol, err_msg=f"scale {s}")
+        for f in (jq.metrics.ape, jq.metrics.rpe):
+            name = f.__name__
+            np.testing.assert_allclose(np.asarray(f(Ts, Bs, relation="rotation_angle")), rot[name], rtol=tol, atol=tol)
+            r2 = full[name] ** 2 - tra[name] ** 2  # the rotation part ‖R_E − I‖², kept beside s·‖u‖
+            expected = np.hypot(np.sqrt(np.maximum(r2, 0.0)), s * tra[name])
+            np.testing.assert_allclose(np.asarray(f(Ts, Bs, relation="full")), expected, rtol=tol, err_msg=f"{name} {s}")
+
+
 def test_nan_and_zero_quaternion_propagate():
     """A NaN component (or a zero q) reaches every output that depends on it; none reads as 0."""
     T, B = jnp.asarray(POSES, jnp.float32), jnp.asarray(POSES_B, jnp.float32)

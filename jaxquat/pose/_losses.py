@@ -13,7 +13,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
 from .._public import public
-from .._safe import sqrt0
+from .._safe import rescale, sqrt0
 from .._shapes import batch_shape, prepare
 from ._algebra import difference_c, pack, rotate, split
 from ._explog import log
@@ -46,16 +46,21 @@ def pose_geodesic_squared(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayL
         0.09
     """
     a, b = prepare("losses.pose_geodesic_squared", a=(a, 7), b=(b, 7))
-    return _twist_sq(a, b, rotation_weight, translation_weight).astype(a.dtype)
+    return _twist_sq(a, b, rotation_weight, translation_weight)[0].astype(a.dtype)
 
 
-def _twist_sq(a, b, rotation_weight, translation_weight):
+def _twist_sq(a, b, rotation_weight, translation_weight, *, rescaled=False):
+    """`(wr ‖ω‖² + wt ‖v‖², 1)`, or with `rescaled` `(wr ‖ω c‖² + wt ‖v c‖², 1/c)` for the power of
+    two `c` that brings the largest twist component to [1, 2): the squares of a twist above 1.8e19
+    overflow float32 (below 1e-19 they underflow), so `pose_geodesic` takes the root of the
+    rescaled sum (as `hypot` does) and multiplies back."""
     # float16/bfloat16 in float32 (as `jaxquat.fit`), rounded back: ‖v‖² of a 300 m twist overflows float16
     work = jnp.float32 if jnp.finfo(a.dtype).bits < 32 else a.dtype
     a, b = a.astype(work), b.astype(work)
     xi = C.unstack(log(pack(*difference_c(split(a), split(b)))))
+    *xi, unscale = rescale(*xi) if rescaled else (*xi, 1.0)
     wr, wt = (jnp.asarray(w, work) for w in (rotation_weight, translation_weight))
-    return wr * C.sumsq(*xi[:3]) + wt * C.sumsq(*xi[3:])  # in `work`: callers round back
+    return wr * C.sumsq(*xi[:3]) + wt * C.sumsq(*xi[3:]), unscale  # in `work`: callers round back
 
 
 @public()
@@ -65,7 +70,9 @@ def pose_geodesic(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.
 
     The square root of `pose_geodesic_squared`. Like `geodesic`, it has a cone at a perfect
     match: its gradient there is 0 (the minimal-norm subgradient), exactly, under `jit` too;
-    use the squared loss for Hessians or Gauss–Newton.
+    use the squared loss for Hessians or Gauss–Newton. The root is taken of the twist rescaled by
+    a power of two (as `hypot`), so translations from 1e-30 to 1e35 in float32 give the right
+    distance (the squares overflowed above 1.8e19 and underflowed below 1e-19).
 
     Examples:
         >>> import jaxquat as jq
@@ -75,7 +82,8 @@ def pose_geodesic(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayLike = 1.
         5.0
     """
     a, b = prepare("losses.pose_geodesic", a=(a, 7), b=(b, 7))
-    return sqrt0(_twist_sq(a, b, rotation_weight, translation_weight)).astype(a.dtype)
+    sq, unscale = _twist_sq(a, b, rotation_weight, translation_weight, rescaled=True)
+    return (sqrt0(sq) * unscale).astype(a.dtype)
 
 
 @public()
