@@ -274,8 +274,27 @@ def sqrt0(s):
 
 def safe_norm(x, axis=-1):
     """Euclidean norm along `axis` with gradient 0 (not NaN) at the origin, at any magnitude."""
-    *scaled, unscale = rescale(*jnp.moveaxis(x, axis, 0))
+    *scaled, unscale, _ = rescale_nonzero(*jnp.moveaxis(x, axis, 0))
     return sqrt0(functools.reduce(jnp.add, (c * c for c in scaled))) * unscale
+
+
+def unit_scale_at_zero(scale, unscale):
+    """`(1, 1)` where the scaled values are all zero (`rescale` gives `2^bias`, `0` there).
+
+    For results that are legitimately 0 at 0 (norms, distances at a perfect match): an exact 0
+    times `2^127` is 0, but XLA may fold two multiplications by the scale, or one by a constant
+    such as 4, into one product that overflows to inf, and 0 · inf is NaN (measured: `stats` of
+    all-zero rotation angles under `jit`).
+    """
+    zero = unscale == 0
+    return jnp.where(zero, jnp.ones_like(scale), scale), jnp.where(zero, jnp.ones_like(unscale), unscale)
+
+
+def rescale_nonzero(*components):
+    """`rescale_with_scale`'s `(*scaled, unscale, scale)` with `unit_scale_at_zero` applied."""
+    *_, unscale, scale = rescale_with_scale(*components)
+    scale, unscale = unit_scale_at_zero(scale, unscale)
+    return (*(c * scale for c in components), unscale, scale)
 
 
 _INT = {16: jnp.int16, 32: jnp.int32, 64: jnp.int64}

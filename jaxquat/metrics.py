@@ -55,7 +55,7 @@ from . import _components as C
 from . import fit as _fit
 from . import pose as _pose
 from ._algebra import conjugate, multiply, normalize, rotate
-from ._safe import atan2_nonneg, power_of_two_scale, rescale, rescale_with_scale, safe_norm, sqrt0
+from ._safe import atan2_nonneg, power_of_two_scale, rescale, rescale_nonzero, safe_norm, sqrt0, unit_scale_at_zero
 from ._shapes import as_floats, batch_shape
 
 Poses = Float[Array, "*batch n 7"]
@@ -167,7 +167,7 @@ def _full_error(r2, u):
     [1, 2) and the root multiplied back (`r2` as `(r2 c) c`, which cannot overflow). `√r2` only
     chooses `c` (a constant for autodiff), so no derivative of a square root at 0 is taken.
     """
-    *cu, _, unscale, scale = rescale_with_scale(*u, jnp.sqrt(lax.stop_gradient(r2)))
+    *cu, _, unscale, scale = rescale_nonzero(*u, jnp.sqrt(lax.stop_gradient(r2)))
     return sqrt0((r2 * scale) * scale + C.sumsq(*cu)) * unscale
 
 
@@ -378,8 +378,11 @@ def _stats(e):
     centred = e - mean[..., None]
     # the roots of mean squares are taken on errors scaled by the power of two that brings
     # max |e| to [1, 2) (as `hypot`): e² of 1e20 overflows float32, and of 1e-20 underflows to 0
-    scale, unscale = power_of_two_scale(jnp.max(jnp.abs(e), axis=-1, keepdims=True))
-    rms = lambda x: sqrt0(jnp.mean(jnp.square(x * scale), axis=-1)) * unscale[..., 0]
+    scale, unscale = unit_scale_at_zero(*power_of_two_scale(jnp.max(jnp.abs(e), axis=-1, keepdims=True)))
+
+    def rms(x):
+        return sqrt0(jnp.mean(jnp.square(x * scale), axis=-1)) * unscale[..., 0]
+
     return {
         "rmse": rms(e),
         "mean": mean,

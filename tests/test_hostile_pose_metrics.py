@@ -85,14 +85,14 @@ def _homogeneous_outputs(T, B, pts):
         jq.pose.exp(jq.pose.log(T))[:, 4:], jq.pose.interpolate(T, B, 0.3)[:, 4:],
         jq.pose.from_dual_quaternion(jq.pose.to_dual_quaternion(T))[:, 4:],
         jq.losses.pose_geodesic(T, B, rotation_weight=0.0)[:, None], e[:, None],
-        jq.metrics.rpe(T, B)[:, None],
+        jnp.concatenate([jq.metrics.rpe(T, B), jnp.zeros(1, T.dtype)])[:, None],  # K − 1 pairs
         jnp.broadcast_to(jnp.stack([jq.metrics.stats(e)[k] for k in ("rmse", "std", "mean")]), (K, 3)),
     ], axis=-1)
 
 
 def test_extreme_translations(dtype):
     """Translations (and points) from 1e-30 to 1e35 (float32), 1e±300 (float64): what is linear in
-    them scales exactly; the norms among them (`pose_geodesic`, `ape`, `rpe`, `stats`' rmse and std)
+    them scales exactly (`pose_geodesic` with the rotation weighted 0, beside its rotation); the norms among them (`pose_geodesic`, `ape`, `rpe`, `stats`' rmse and std)
     returned inf above 1.8e19 and 0 below 1e-19 in float32, where their squares overflowed or
     underflowed. `"full"` errors `sqrt(r² + ‖u‖²)` keep both parts."""
     T, B, pts = (jnp.asarray(x, dtype) for x in (POSES, POSES_B, PTS))

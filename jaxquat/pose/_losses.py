@@ -9,11 +9,12 @@ exact Hessian, the plain one its minimal-norm subgradient 0.
 from __future__ import annotations
 
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
 from .._public import public
-from .._safe import rescale, sqrt0
+from .._safe import rescale_nonzero, sqrt0
 from .._shapes import batch_shape, prepare
 from ._algebra import difference_c, pack, rotate, split
 from ._explog import log
@@ -50,17 +51,23 @@ def pose_geodesic_squared(a: ArrayLike, b: ArrayLike, *, rotation_weight: ArrayL
 
 
 def _twist_sq(a, b, rotation_weight, translation_weight, *, rescaled=False):
-    """`(wr ‖ω‖² + wt ‖v‖², 1)`, or with `rescaled` `(wr ‖ω c‖² + wt ‖v c‖², 1/c)` for the power of
-    two `c` that brings the largest twist component to [1, 2): the squares of a twist above 1.8e19
-    overflow float32 (below 1e-19 they underflow), so `pose_geodesic` takes the root of the
-    rescaled sum (as `hypot` does) and multiplies back."""
+    """`(wr ‖ω‖² + wt ‖v‖², 1)` of the twist `[ω, v] = log(b a⁻¹)`; with `rescaled`,
+    `(wr ‖ω c‖² + wt ‖v c‖², 1/c)` for the power of two `c` that brings the largest weighted
+    component `√w·|ξᵢ|` to [1, 2), so that `pose_geodesic` can take the root at any magnitude (as
+    `hypot` does): the squares of a twist above 1.8e19 overflow float32 and below 1e-19 underflow.
+    The weights choose `c` (constants for autodiff), so a zero weight cannot let the other part's
+    squares underflow, and `(w·ξc)·ξc` keeps a huge unweighted `ξc` from overflowing."""
     # float16/bfloat16 in float32 (as `jaxquat.fit`), rounded back: ‖v‖² of a 300 m twist overflows float16
     work = jnp.float32 if jnp.finfo(a.dtype).bits < 32 else a.dtype
     a, b = a.astype(work), b.astype(work)
     xi = C.unstack(log(pack(*difference_c(split(a), split(b)))))
-    *xi, unscale = rescale(*xi) if rescaled else (*xi, 1.0)
     wr, wt = (jnp.asarray(w, work) for w in (rotation_weight, translation_weight))
-    return wr * C.sumsq(*xi[:3]) + wt * C.sumsq(*xi[3:]), unscale  # in `work`: callers round back
+    unscale = 1.0
+    if rescaled:
+        rw, tw = (jnp.sqrt(lax.stop_gradient(w)) for w in (wr, wt))
+        *_, unscale, scale = rescale_nonzero(*(rw * x for x in xi[:3]), *(tw * x for x in xi[3:]))  # 0 at a match: 1
+        xi = [x * scale for x in xi]
+    return sum((wr * x) * x for x in xi[:3]) + sum((wt * x) * x for x in xi[3:]), unscale  # callers round back
 
 
 @public()
