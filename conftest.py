@@ -37,6 +37,7 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not i
     os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
 import jax  # noqa: E402  (XLA_FLAGS must be set before JAX starts)
+import pytest  # noqa: E402
 
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_numpy_rank_promotion", "raise")
@@ -48,3 +49,119 @@ def pytest_unconfigure(config):
         import shutil
 
         shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
+# --- two tiers: the quick one (CI, the README's test command) and every test (`--all`) ----------
+# The whole suite took 38 min on a 2-core AMD EPYC host (18-20 min on the 2-core Xeon of earlier
+# runs), against CI's 20-minute limit; nearly all of it is tracing and compiling programs. The quick
+# tier runs every test but those below, each of which repeats, in another dtype, solver or
+# parametrisation, what a quick-tier test already checks; the quick tier's own equivalent is named.
+# `python -m pytest -n auto --all` (or JAXQUAT_ALL_TESTS=1) runs everything; run it before a release.
+ALL_TESTS = "JAXQUAT_ALL_TESTS"
+
+# The float64 variants of tests run in both dtypes by the `dtype` fixture, except in these modules
+# (the numerics whose float64 paths differ: thresholds, series branches, kernels, oracles).
+_BOTH_DTYPES_IN_QUICK_TIER = {
+    "test_gradient_contract.py", "test_mpmath.py", "test_eig.py", "test_kernels.py", "test_oracles_scipy.py",
+    "test_slerp.py", "test_laws.py", "test_conversions.py", "test_input_policy.py",
+}
+
+SLOW = {  # node id -> what the quick tier runs instead
+    "test_hostile_fit.py::test_gradient_in_the_weights_through_jaxopt_robust_fits[jaxopt-gauss-newton]":
+        "test_fit.py::test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap[jaxopt-gauss-newton]"
+        " (jaxopt's implicit gradient) and the same robust fit forward",
+    "test_hostile_fit.py::test_iterative_solver_on_hostile_batch_and_zero_points[jaxopt-lbfgs]":
+        "the same hostile batch for levenberg-marquardt (optimistix) and jaxopt-gauss-newton (jaxopt)",
+    "test_hostile_fit.py::test_iterative_solver_on_hostile_batch_and_zero_points[jaxopt-levenberg-marquardt]":
+        "the same hostile batch for levenberg-marquardt and jaxopt-gauss-newton",
+    "test_hostile_fit.py::test_iterative_solver_on_hostile_batch_and_zero_points[dogleg]":
+        "the same hostile batch for levenberg-marquardt and jaxopt-gauss-newton",
+    "test_hostile_fit.py::test_iterative_solver_on_hostile_batch_and_zero_points[bfgs]":
+        "the same hostile batch for levenberg-marquardt and jaxopt-gauss-newton",
+    "test_hostile_fit.py::test_iterative_solver_on_hostile_batch_and_zero_points[gauss-newton]":
+        "the same hostile batch for levenberg-marquardt and jaxopt-gauss-newton",
+    "test_hostile_fit.py::test_half_precision_fits_compute_in_float32[float16]": "the bfloat16 variant",
+    "test_hostile_fit.py::test_fit_gradient_at_tiny_scale_matches_finite_differences":
+        "test_hostile_fit.py::test_eigen_gradients_are_scale_equivariant (every scale, both dtypes)",
+    "test_hostile_fit.py::test_property_trajectory_ignores_padding_and_unsorted_keys_are_nan":
+        "test_hostile_fit.py::test_trajectory_fit_unsorted_keys_and_shape_errors and the padded fits",
+    "test_fit.py::test_eager_calls_compile_once_per_configuration":
+        "test_public.py (one program per eager call of the primitives)",
+    "test_fit.py::test_robust_fit_recovers_rotation_with_30_percent_outliers[huber]": "the cauchy variant",
+    "test_fit.py::test_robust_fit_recovers_rotation_with_30_percent_outliers[geman-mcclure]": "the cauchy variant",
+    "test_fit.py::test_iterative_gradients_on_noise_free_padded_isotropic_data_equal_closed_form":
+        "test_fit.py::test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap and "
+        "test_fit.py::test_gradient_finite_and_correct_for_isotropic_cube",
+    "test_fit.py::test_gradient_through_the_trajectory_fit_is_finite":
+        "the implicit gradients of fit.pose's iterative solvers (test_fit.py), the same optimistix adjoint",
+    "test_fit.py::test_gradient_finite_and_correct_for_isotropic_cube":
+        "test_fit.py::test_closed_form_gradients_match_finite_differences and "
+        "test_sampling_mean.py::test_mean_gradient_finite_with_repeated_lower_eigenvalues",
+    "test_docs_and_demo.py::test_readme_tour_runs":
+        "the same calls in the docstrings' doctests and the notebooks; test_cli.py runs the README's demo",
+    "test_sharding.py::test_batched_functions_on_four_host_devices":
+        "notebooks/05_scale.ipynb, which shards a batch of fits over 4 host devices",
+    "test_representations.py::test_6d_check_grads[1]": "the seed-0 variant",
+    "test_fit.py::test_trust_region_solvers_do_not_stall_at_the_rounding_floor_of_the_loss":
+        "test_fit.py::test_iterative_solvers_agree_with_closed_form[levenberg-marquardt] (a trust-region solver)",
+    "test_fit.py::test_iterative_fit_from_the_closed_form_takes_one_solve_of_few_steps":
+        "test_fit.py::test_float32_fit_from_the_closed_form_is_recognised_as_stationary",
+    "test_fit.py::test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap[jaxopt-gauss-newton]":
+        "the levenberg-marquardt variant (optimistix); jaxopt-gauss-newton's forward fits",
+    "test_metrics.py::test_float32_gradients_match_float64": "test_metrics.py::test_gradients_match_finite_differences",
+    "test_hostile_primitives.py::test_cone_gradients_still_match_finite_differences_near_the_special_points":
+        "test_hostile_primitives.py::test_gradient_is_exactly_zero_at_a_match_in_every_mode and the gradient "
+        "contract's check_grads of angle_between_squared",
+    "test_gradient_rules.py::test_rules_match_finite_differences_to_second_order":
+        "test_gradient_contract.py (check_grads of order 2 of every function these rules serve)",
+    "test_interpolate.py::test_gradients_in_keys_times_and_query[squad]": "the slerp and spline variants",
+    "test_docs_build.py::test_mkdocs_build_strict":
+        "the doctests of every docstring, test_docs_build.py's coverage of the public API and the "
+        "notebooks' runs",
+    "test_pose_grads.py::test_float32_derivatives_match_float64":
+        "the float64 check_grads of test_pose_grads.py and "
+        "test_pose_grads.py::test_jacobians_at_zero_are_exact[float32]",
+}
+
+
+# Parametrisations in the slow tier: node id without parameters -> (parameter, values, instead)
+SLOW_CASES = {
+    "test_gradient_contract.py::test_check_grads_float64":
+        ("name", {"slerp_t_outside", "log_nonunit"}, "the slerp and log cases"),
+    "test_gradient_contract.py::test_float32_derivatives_match_float64":
+        ("name", {"slerp_t_outside", "log_nonunit"}, "the slerp and log cases"),
+    "test_fit.py::test_iterative_solvers_agree_with_closed_form":
+        ("solver", {"gauss-newton", "dogleg", "bfgs", "jaxopt-lbfgs", "jaxopt-levenberg-marquardt"},
+         "levenberg-marquardt (optimistix's solvers share its code path) and jaxopt-gauss-newton (jaxopt's)"),
+}
+
+
+def pytest_addoption(parser):
+    parser.addoption("--all", action="store_true", default=False,
+                     help="run every test, the slow tier too (conftest.py: SLOW and the float64 variants)")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: in the slow tier (conftest.py), run with --all")
+    if config.getoption("--all"):
+        os.environ[ALL_TESTS] = "1"  # for the property tests' example counts (tests/helpers.py)
+
+
+def _slow(item) -> bool:
+    module, _, name = item.nodeid.rpartition("/")[2].partition("::")
+    if f"{module}::{name}" in SLOW:
+        return True
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    key, values, _ = SLOW_CASES.get(f"{module}::{name.partition('[')[0]}", (None, (), None))
+    if key is not None and params.get(key) in values:
+        return True
+    return params.get("dtype") == "float64" and module not in _BOTH_DTYPES_IN_QUICK_TIER
+
+
+def pytest_collection_modifyitems(config, items):
+    if os.environ.get(ALL_TESTS) == "1":
+        return
+    skip = pytest.mark.skip(reason="slow tier: run with --all (conftest.py)")
+    for item in items:
+        if _slow(item):
+            item.add_marker(skip)

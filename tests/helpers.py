@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -138,3 +140,9 @@ def quat_pairs(draw):
         ]
     )
     return a, (b if draw(st.booleans()) else -b)
+
+
+def examples(n: int) -> int:
+    """Hypothesis examples for a property test: `n` with `--all`, a third of it (at least 4) in the
+    quick tier (conftest.py: each example of a fit property compiles programs of its own shapes)."""
+    return n if os.environ.get("JAXQUAT_ALL_TESTS") == "1" else max(4, n // 3)

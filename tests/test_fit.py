@@ -316,8 +316,7 @@ def test_bad_arguments():
         jq.fit.pose(jnp.ones((5, 3)), jnp.ones((5, 3)), loss="l1")
 
 
-@pytest.mark.parametrize("method", ["slerp", "spline"])
-def test_trajectory_fit_recovers_known_keyframes(x64, method):
+def _trajectory_problem(method):
     rng = np.random.default_rng(9)
     key_times = jnp.linspace(0.0, 5.0, 6)
     keys = [random_quats(rng, 1)[0]]
@@ -330,15 +329,23 @@ def test_trajectory_fit_recovers_known_keyframes(x64, method):
     source = rng.normal(size=(n, 3))
     true = jq.interpolate(key_times, keys, times, method=method)
     target = np.asarray(jq.rotate(true, source)) + 0.01 * rng.normal(size=(n, 3))
+    return key_times, keys, times, source, target
+
+
+@pytest.mark.parametrize("method", ["slerp", "spline"])
+def test_trajectory_fit_recovers_known_keyframes(x64, method):
+    key_times, keys, times, source, target = _trajectory_problem(method)
     res = jq.fit.trajectory(key_times, times, source, target, method=method, smoothness=1e-4)
     assert bool(res.converged)
     err = np.asarray(jq.angle_between(res.keys, keys))
     assert np.max(err) < 0.02, err  # noise 0.01 on ~50 observations per key
     assert float(res.rms) < 0.02
-    if method != "slerp":
-        return
-    # gradient of the fitted keys with respect to the observations flows (implicit) and is finite
-    g = jax.grad(lambda tg: jnp.sum(jq.fit.trajectory(key_times, times, source, tg, method=method).keys[:, 1]))(jnp.asarray(target))
+
+
+def test_gradient_through_the_trajectory_fit_is_finite(x64):
+    # the fitted keys' gradient with respect to the observations flows (implicit) and is finite
+    key_times, _, times, source, target = _trajectory_problem("slerp")
+    g = jax.grad(lambda tg: jnp.sum(jq.fit.trajectory(key_times, times, source, tg).keys[:, 1]))(jnp.asarray(target))
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
 
 

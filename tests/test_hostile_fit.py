@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 
 import jaxquat as jq
 
-from helpers import assert_close, assert_quat_close, from_scipy, random_quats
+from helpers import assert_close, assert_quat_close, examples, from_scipy, random_quats
 
 ITERATIVE = ["levenberg-marquardt", "gauss-newton", "dogleg", "bfgs",
              "jaxopt-gauss-newton", "jaxopt-levenberg-marquardt", "jaxopt-lbfgs"]
@@ -142,7 +142,7 @@ def test_gradient_in_the_weights_through_jaxopt_robust_fits(x64, solver):
         return (jq.fit.pose(src, tgt, v, solver=solver, loss="geman-mcclure", loss_scale=0.5,
                             atol=1e-13, rtol=1e-13).quaternion @ probe)
 
-    g = np.asarray(jax.grad(f)(w))
+    g = np.asarray(jax.jit(jax.grad(f))(w))
     h = 1e-6 * np.eye(len(SRC))
     both = np.asarray(f(jnp.concatenate([w[None] + h, w[None] - h])))
     fd = (both[: len(SRC)] - both[len(SRC):]) / 2e-6
@@ -392,7 +392,7 @@ def _fit_fn(kind, dtype):
     return _FITS[key]
 
 
-@settings(max_examples=20)
+@settings(max_examples=examples(20))
 @given(hostile_fits(), st.sampled_from(["rotation", "pose"]))
 def test_property_padded_equals_dropped_at_any_scale(case, kind):
     dtype, s, fill, rows = case
@@ -413,7 +413,7 @@ def test_property_padded_equals_dropped_at_any_scale(case, kind):
         assert_close(np.asarray(padded.rms, np.float64) / s, np.asarray(unscaled.rms, np.float64), 0.0, 200 * tol)
 
 
-@settings(max_examples=15)
+@settings(max_examples=examples(15))
 @given(st.sampled_from(DTYPES), st.integers(0, 11), st.sampled_from([np.nan, np.inf]))
 def test_property_nan_data_is_never_converged(dtype, row, fill):
     with jax.enable_x64(dtype == "float64"):
@@ -424,7 +424,7 @@ def test_property_nan_data_is_never_converged(dtype, row, fill):
         assert not bool(res.converged) or _finite(res.quaternion)
 
 
-@settings(max_examples=20)
+@settings(max_examples=examples(20))
 @given(st.sampled_from(["float32", "float64", "float16"]), st.lists(st.floats(-40, 40), min_size=5, max_size=5),
        st.lists(st.integers(0, 4), min_size=2, max_size=2), st.sampled_from([np.nan, np.inf, 0.0]))
 def test_property_mean_padded_equals_dropped_and_is_scale_invariant(dtype, exponents, rows, fill):
@@ -449,7 +449,7 @@ def _interpolation_fn(method):
     return jax.jit(lambda t: (jq.interpolate(t, KQ, QUERY, method=method), jq.angular_velocity(t, KQ, QUERY, method=method)))
 
 
-@settings(max_examples=20)
+@settings(max_examples=examples(20))
 @given(st.lists(st.floats(0.05, 2.0), min_size=4, max_size=4), st.permutations(range(4)),
        st.sampled_from(["slerp", "squad", "spline"]))
 def test_property_interpolation_is_nan_or_raises_for_unsorted_times(gaps, order, method):
@@ -464,7 +464,7 @@ def test_property_interpolation_is_nan_or_raises_for_unsorted_times(gaps, order,
             jq.interpolate(times, KQ, QUERY, method=method)
 
 
-@settings(max_examples=8)
+@settings(max_examples=examples(8))
 @given(st.sampled_from(["float32", "float16"]), st.lists(st.integers(0, 29), min_size=3, max_size=3),
        st.sampled_from([np.nan, np.inf]), st.booleans())
 def test_property_trajectory_ignores_padding_and_unsorted_keys_are_nan(dtype, rows, fill, shuffle_keys):

@@ -90,25 +90,33 @@ def test_smooth_losses_hessian_at_a_perfect_match(name, x64):
     assert_close(h, c * np.eye(3), atol=1e-12)
 
 
+_JIT_CONE = {name: jax.jit(fn) for name, fn in CONE_AT_ZERO.items()}
+
+
 @pytest.mark.parametrize("name", CONE_AT_ZERO)
 @pytest.mark.parametrize("theta", [1e-3, 0.5, 2.0])
 def test_cone_losses_check_grads_away_from_zero(name, theta, x64):
     q, p = (jnp.asarray(x) for x in _pair(theta))
-    check_grads(jax.jit(CONE_AT_ZERO[name]), (q, p), order=2, modes=("fwd", "rev"), eps=min(1e-5, 1e-4 * theta))
+    check_grads(_JIT_CONE[name], (q, p), order=2, modes=("fwd", "rev"), eps=min(1e-5, 1e-4 * theta))
+
+
+_SPECIAL = [0.0, 1e-12, 1e-8, np.pi]
 
 
 @pytest.mark.parametrize("dtype_name", ["float32", "float64"])
 @pytest.mark.parametrize("name", [*SMOOTH, *CONE_AT_ZERO])
-@pytest.mark.parametrize("theta", [0.0, 1e-12, 1e-8, np.pi])
-def test_gradients_finite_at_special_points(name, theta, dtype_name):
+def test_gradients_finite_at_special_points(name, dtype_name):
+    """Gradient and Hessian finite at every special angle and sign pairing: one jitted program per
+    loss and dtype, the (angle, sign) cases as its rows (eager, each case ran op by op: ~3 s)."""
     with jax.enable_x64(dtype_name == "float64"):
         dt = jnp.dtype(dtype_name)
-        q, p = (jnp.asarray(x, dt) for x in _pair(theta))
         fn = getattr(jq.losses, name)
-        for args in ((q, p), (q, -p), (-q, p)):
-            g = jax.grad(fn, argnums=(0, 1))(*args)
-            h = jax.hessian(fn)(*args)
-            assert all(np.all(np.isfinite(x)) for x in (*g, h)), (name, theta, g, h)
+        rows = [args for theta in _SPECIAL for q, p in [_pair(theta)] for args in ((q, p), (q, -p), (-q, p))]
+        q, p = (jnp.asarray(np.stack(column), dt) for column in zip(*rows))
+        g = jax.jit(jax.vmap(jax.grad(fn, argnums=(0, 1))))(q, p)
+        h = jax.jit(jax.vmap(jax.hessian(fn)))(q, p)
+        for k, values in enumerate(zip(*g, h)):
+            assert all(np.all(np.isfinite(x)) for x in values), (name, _SPECIAL[k // 3], values)
 
 
 @pytest.mark.parametrize("name", ["geodesic", "chordal"])
@@ -165,8 +173,11 @@ def test_point_transfer_check_grads_order2(theta, x64):
     q, p = (jnp.asarray(x) for x in _pair(theta))
     x = jnp.asarray(np.random.default_rng(4).normal(size=(6, 3)))
     t = jnp.array([0.1, -0.2, 0.3])
-    fn = jax.jit(lambda q, t: jq.losses.point_transfer(q, t, p, jnp.zeros(3), x))
-    check_grads(fn, (q, t), order=2, modes=("fwd", "rev"), eps=1e-6)
+    check_grads(lambda q, t: _POINT_TRANSFER(q, t, p, x), (q, t), order=2, modes=("fwd", "rev"), eps=1e-6)
+
+
+# one program for every angle (a jitted lambda per test traced and compiled it anew: ~10 s each)
+_POINT_TRANSFER = jax.jit(lambda q, t, p, x: jq.losses.point_transfer(q, t, p, jnp.zeros_like(t), x))
 
 
 def test_point_transfer_rejects_bad_shapes():

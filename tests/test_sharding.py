@@ -22,12 +22,13 @@ def test_the_suite_itself_runs_on_one_host_device():
 
 
 def test_batched_functions_on_four_host_devices():
-    # both mesh types (Explicit and Auto sharding) in one subprocess: the references are shared
+    # the mesh types (Explicit and Auto sharding) in one subprocess: the references are shared
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
     env = {**os.environ, "XLA_FLAGS": flags.strip(), "JAX_PLATFORMS": "cpu"}
-    run = subprocess.run([sys.executable, str(SCRIPT), "Explicit", "Auto"], capture_output=True, text=True, env=env,
-                         timeout=900)
+    # the quick tier checks Explicit sharding (the default of jax.make_mesh); --all both
+    types = ("Explicit", "Auto") if os.environ.get("JAXQUAT_ALL_TESTS") == "1" else ("Explicit",)
+    run = subprocess.run([sys.executable, str(SCRIPT), *types], capture_output=True, text=True, env=env, timeout=900)
     assert run.returncode == 0, run.stdout + run.stderr
-    for axis_type in ("Explicit", "Auto"):
+    for axis_type in types:
         lines = [line for line in run.stdout.splitlines() if line.startswith(axis_type + " ")]
         assert len(lines) == 12, run.stdout  # every case reported "equal, sharded, no all-gather"
