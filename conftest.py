@@ -108,6 +108,16 @@ SLOW = {  # node id -> what the quick tier runs instead
         "test_fit.py::test_float32_fit_from_the_closed_form_is_recognised_as_stationary",
     "test_fit.py::test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap[jaxopt-gauss-newton]":
         "the levenberg-marquardt variant (optimistix); jaxopt-gauss-newton's forward fits",
+    "test_fit.py::test_robust_fit_recovers_rotation_with_30_percent_outliers[cauchy]":
+        "notebooks/03_pose_fitting.ipynb (robust fits of data with outliers) and "
+        "test_hostile_fit.py::test_closed_form_and_robust_fits_on_hostile_batches[float32]",
+    "test_hostile_fit.py::test_half_precision_fits_compute_in_float32[bfloat16]":
+        "test_input_policy.py::test_half_precision_runs (float16 and bfloat16 through the primitives)",
+    "test_hostile_fit.py::test_eigen_gradients_are_scale_equivariant[float32-fit.rotation]":
+        "the fit.pose variant (the same top-eigenpair derivative)",
+    "test_hostile_fit.py::test_eigen_gradients_are_scale_equivariant[float32-mean weights]":
+        "the mean-quaternions variant (the same top-eigenpair derivative)",
+    "test_interpolate.py::test_batched_trajectories_equal_vmap_and_jit[float32-squad]": "the slerp variant",
     "test_metrics.py::test_float32_gradients_match_float64": "test_metrics.py::test_gradients_match_finite_differences",
     "test_hostile_primitives.py::test_cone_gradients_still_match_finite_differences_near_the_special_points":
         "test_hostile_primitives.py::test_gradient_is_exactly_zero_at_a_match_in_every_mode and the gradient "
