@@ -86,7 +86,7 @@ SLOW = {  # node id -> what the quick tier runs instead
     "test_hostile_fit.py::test_property_trajectory_ignores_padding_and_unsorted_keys_are_nan":
         "test_hostile_fit.py::test_trajectory_fit_unsorted_keys_and_shape_errors and the padded fits",
     "test_fit.py::test_eager_calls_compile_once_per_configuration":
-        "test_public.py (one program per eager call of the primitives)",
+        "none for the fits (test_public.py checks one program per eager call of the primitives)",
     "test_fit.py::test_robust_fit_recovers_rotation_with_30_percent_outliers[huber]": "the cauchy variant",
     "test_fit.py::test_robust_fit_recovers_rotation_with_30_percent_outliers[geman-mcclure]": "the cauchy variant",
     "test_fit.py::test_iterative_gradients_on_noise_free_padded_isotropic_data_equal_closed_form":

@@ -112,6 +112,11 @@ def test_extreme_translations(dtype):
             r2 = full[name] ** 2 - tra[name] ** 2  # the rotation part ‖R_E − I‖², kept beside s·‖u‖
             expected = np.hypot(np.sqrt(np.maximum(r2, 0.0)), s * tra[name])
             np.testing.assert_allclose(np.asarray(f(Ts, Bs, relation="full")), expected, rtol=tol, err_msg=f"{name} {s}")
+    # the weights only choose the power of two: a negative or NaN weight gives what the unscaled root gives
+    for w in (-1.0, np.nan):
+        sq = np.asarray(jq.losses.pose_geodesic_squared(T, B, rotation_weight=w), np.float64)
+        np.testing.assert_allclose(np.asarray(jq.losses.pose_geodesic(T, B, rotation_weight=w)),
+                                   np.sqrt(np.where(sq >= 0, sq, np.nan)), rtol=tol)  # was 0 for w = −1
 
 
 def test_nan_and_zero_quaternion_propagate():

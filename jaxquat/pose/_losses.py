@@ -64,7 +64,9 @@ def _twist_sq(a, b, rotation_weight, translation_weight, *, rescaled=False):
     wr, wt = (jnp.asarray(w, work) for w in (rotation_weight, translation_weight))
     unscale = 1.0
     if rescaled:
-        rw, tw = (jnp.sqrt(lax.stop_gradient(w)) for w in (wr, wt))
+        # |w|: a negative or NaN weight must reach the sum as it did unscaled (sqrt(−1) = NaN only
+        # picked a scale, and the result came out 0)
+        rw, tw = (jnp.sqrt(jnp.abs(lax.stop_gradient(w))) for w in (wr, wt))
         *_, unscale, scale = rescale_nonzero(*(rw * x for x in xi[:3]), *(tw * x for x in xi[3:]))  # 0 at a match: 1
         xi = [x * scale for x in xi]
     return sum((wr * x) * x for x in xi[:3]) + sum((wt * x) * x for x in xi[3:]), unscale  # callers round back
