@@ -17,7 +17,16 @@ the CLI) inherit the setting. Benchmarks never use it.
 import os
 
 _FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+# The fast flags leave out LLVM's passes, and with them changes of rounding (FMA contraction,
+# vectorised reductions) that users' programs see: tests asserting exact results that hold only if
+# a formulation survives those changes (gradient exactly 0 at bit-identical inputs) are marked
+# `compiled_rounding` and run in one subprocess compiled as users' programs are
+# (tests/test_compiled_rounding.py, JAXQUAT_DEFAULT_COMPILER=1). Under the fast flags such a test
+# passed on code that failed it under the default ones (metrics at antipodal pairs, stop 21).
+DEFAULT_COMPILER = "JAXQUAT_DEFAULT_COMPILER"
+FAST_COMPILE = ("xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", "")
+                and not os.environ.get(DEFAULT_COMPILER))
+if FAST_COMPILE:
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FAST_COMPILE).strip()
 
 # One compilation cache per test run, shared by the pytest-xdist workers, the notebook kernels and
@@ -153,6 +162,8 @@ def pytest_addoption(parser):
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: in the slow tier (conftest.py), run with --all")
+    config.addinivalue_line("markers", "compiled_rounding: asserts exact results that depend on how XLA compiles: "
+                            "run under the default compiler flags (conftest.py, tests/test_compiled_rounding.py)")
     if config.getoption("--all"):
         os.environ[ALL_TESTS] = "1"  # for the property tests' example counts (tests/helpers.py)
 
@@ -169,6 +180,12 @@ def _slow(item) -> bool:
 
 
 def pytest_collection_modifyitems(config, items):
+    if FAST_COMPILE:
+        elsewhere = pytest.mark.skip(reason="compiled_rounding: run by tests/test_compiled_rounding.py in a "
+                                     "subprocess under the default compiler flags")
+        for item in items:
+            if item.get_closest_marker("compiled_rounding"):
+                item.add_marker(elsewhere)
     if os.environ.get(ALL_TESTS) == "1":
         return
     skip = pytest.mark.skip(reason="slow tier: run with --all (conftest.py)")

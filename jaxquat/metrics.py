@@ -115,6 +115,11 @@ def _unit_and_difference(a, b):
     wherever the two normalisations compile differently.)
     """
     a, b = _rescaled(a), _rescaled(b)  # exact powers of two: `a` and `2a` become bit-identical
+    # `a` onto `b`'s hemisphere (the same rotation): `−b` becomes `b` bit for bit, so antipodal
+    # partners are exact matches too. (Building `â + b̂` from `a + b` instead still rounds where
+    # the two normalisations compile differently.) The sign is a constant for autodiff, and every
+    # error below is even in `a`, so the choice at ⟨a, b⟩ = 0 is immaterial.
+    a = jnp.where(jnp.sum(a * b, axis=-1, keepdims=True) < 0, -a, a)
     na, nb = jnp.sqrt(_sumsq(a)), jnp.sqrt(_sumsq(b))
     diff = a - b
     dnorm = -jnp.sum(diff * (a + b), axis=-1, keepdims=True) / (na + nb)

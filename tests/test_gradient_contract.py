@@ -115,6 +115,7 @@ def test_derivative_at_singularity_is_the_limit(x64, name):
         np.testing.assert_allclose(a, b, atol=1e-5)
 
 
+@pytest.mark.compiled_rounding
 @pytest.mark.parametrize("theta", [0.0, 1e-12, 1e-8, 1e-5])
 def test_angle_between_gradient_finite_at_and_near_a_equal_b(dtype, theta):
     a, b = _pair(theta, dtype)
@@ -135,6 +136,7 @@ def test_angle_between_gradient_finite_at_and_near_a_equal_b(dtype, theta):
     np.testing.assert_allclose(np.asarray(g3[1], np.float64), np.asarray(g2[1], np.float64), atol=1e-6)
 
 
+@pytest.mark.compiled_rounding
 def test_angle_between_gradient_is_zero_at_exact_identity(dtype):
     e = jq.identity(dtype=dtype)
     g = jax.grad(jq.angle_between, argnums=(0, 1))(e, e)

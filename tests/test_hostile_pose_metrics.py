@@ -158,14 +158,18 @@ def _pose_loss(A, B):
     return jnp.sum(jq.losses.pose_geodesic(A, B))
 
 
+@pytest.mark.compiled_rounding
 @pytest.mark.parametrize("fn", [_pose_loss, _metric_loss], ids=["pose_geodesic", "metrics"])
 def test_exact_match_gradient_zero(dtype, fn):
     """Gradient exactly 0 (finite) at bit-identical partners (q, q), (q, −q), (q, 2q), eager, jit, vmap.
 
-    The three partners are one batch of trajectories `(3, K, 7)` (one compile per mode)."""
-    A = jnp.asarray(POSES, dtype)
-    As = jnp.stack([A, A, A])
-    Bs = jnp.stack([A, A.at[:, :4].multiply(-1), A.at[:, :4].multiply(2)])
+    The partners are one batch of trajectories `(4, 2K, 7)` (one compile per mode); the fourth
+    flips every third pose only. Random poses too: the fixture poses alone hid an antipodal pair
+    whose normalisations rounded differently (an APE of 2e-16 with a gradient of norm 2)."""
+    A = jnp.concatenate([jnp.asarray(POSES, dtype), jq.pose.random(jax.random.key(3), (K,)).astype(dtype)])
+    flip = jnp.where(jnp.arange(2 * K) % 3 == 0, -1, 1).astype(dtype)[:, None]
+    As = jnp.stack([A, A, A, A])
+    Bs = jnp.stack([A, A.at[:, :4].multiply(-1), A.at[:, :4].multiply(2), A.at[:, :4].multiply(flip)])
     g = jax.grad(fn)
     for mode, grads in (("eager", g(As, Bs)), ("jit", jax.jit(g)(As, Bs)), ("vmap", jax.jit(jax.vmap(g))(As, Bs))):
         np.testing.assert_array_equal(np.asarray(grads), 0.0, err_msg=mode)

@@ -247,6 +247,7 @@ def _apply(mode, g, a, b):
     return g(a, b)
 
 
+@pytest.mark.compiled_rounding
 @pytest.mark.parametrize("name", list(_CONES))
 def test_gradient_is_exactly_zero_at_a_match_in_every_mode(dtype, name):
     # issue #10 item 3: jit(grad(geodesic))(q, q) was a random vector of norm ~2
@@ -257,6 +258,7 @@ def test_gradient_is_exactly_zero_at_a_match_in_every_mode(dtype, name):
             assert np.all(np.asarray(ga) == 0) and np.all(np.asarray(gb) == 0), (mode, name)
 
 
+@pytest.mark.compiled_rounding
 @pytest.mark.parametrize("name", ["angle_between", "geodesic", "angle_between_squared", "geodesic_squared"])
 def test_subgradient_at_exactly_pi_is_zero(dtype, name):
     # θ = π is a ridge where the sheets q and −q meet; the documented subgradient is 0 (minimal norm)
@@ -269,6 +271,7 @@ def test_subgradient_at_exactly_pi_is_zero(dtype, name):
         assert np.all(np.asarray(ga) == 0) and np.all(np.asarray(gb) == 0), mode
 
 
+@pytest.mark.compiled_rounding
 def test_angle_gradient_at_identity_and_pi_is_zero(dtype):
     q = jnp.asarray([[2.0, 0, 0, 0], [0.0, 0, 3.0, 0], [0.0, 1.0, 1.0, 0.0]], dtype)
     for g in (jax.vmap(jax.grad(jq.angle)), jax.jit(jax.vmap(jax.grad(jq.angle)))):
@@ -415,6 +418,7 @@ _on_rows = jax.jit(lambda q: {k: f(q) for k, f in _INVARIANT_Q.items()})
 _match_grads = jax.jit(jax.vmap(jax.grad(lambda a, b: sum(f(a, b) for f in _CONES.values()), argnums=(0, 1))))
 
 
+@pytest.mark.compiled_rounding
 @given(data=st.data())
 def test_property_hostile_inputs(dtype, data):
     rows = data.draw(hostile_pairs(dtype))

@@ -119,6 +119,7 @@ def test_gradients_finite_at_special_points(name, dtype_name):
             assert all(np.all(np.isfinite(x)) for x in values), (name, _SPECIAL[k // 3], values)
 
 
+@pytest.mark.compiled_rounding
 @pytest.mark.parametrize("name", ["geodesic", "chordal"])
 def test_cone_gradient_at_a_perfect_match(name, x64):
     """θ and ‖R − R̂‖ are cones at θ = 0 (slopes 1 and √2 per radian, i.e. 2 and 2√2 per unit

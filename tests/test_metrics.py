@@ -268,6 +268,7 @@ def test_float32_gradients_match_float64(tum):
     assert_close(g32, g64, atol=2e-5 * np.abs(g64).max())  # measured 1e-5 of the largest entry
 
 
+@pytest.mark.compiled_rounding
 def test_gradient_at_est_equal_ref_is_exactly_zero_under_jit(dtype):
     """Regression guard for the cone at a perfect match: XLA contracts products into FMAs, so an
     error computed as `‖f(est) − f(ref)‖` is ~1e-17 rather than 0 under jit and its gradient a

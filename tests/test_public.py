@@ -60,6 +60,7 @@ def test_tracing_sees_the_same_program_as_without_the_wrapper():
         assert str(wrapped) == str(plain)
 
 
+@pytest.mark.compiled_rounding
 def test_eager_equals_traced_and_gradients_flow():
     x = jnp.asarray(np.linspace(-1, 1, 18).reshape(3, 6))
     np.testing.assert_array_equal(np.asarray(jq.pose.exp(x)), np.asarray(jax.jit(jq.pose.exp)(x)))
