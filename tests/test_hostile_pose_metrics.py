@@ -119,6 +119,21 @@ def test_extreme_translations(dtype):
                                    np.sqrt(np.where(sq >= 0, sq, np.nan)), rtol=tol)  # was 0 for w = −1
 
 
+def test_exp_and_log_translations_up_to_a_quarter_of_the_largest_float(dtype):
+    """`ω × (ω × v)` reaches θ²‖v‖: `pose.exp` and `pose.log` overflowed for ‖v‖ above ~max/20,
+    where their translations are of the size of `v` (now: `v` rescaled by a power of two)."""
+    xi = jnp.concatenate([jnp.asarray(rng.normal(size=(K, 3)), dtype).at[0].set(0.0), jnp.asarray(TR, dtype)], axis=-1)
+    T, twist = jq.pose.exp(xi), jq.pose.log(jnp.asarray(POSES, dtype))
+    tol = 1e-6 if dtype == jnp.float32 else 1e-14
+    for s in (float(jnp.finfo(dtype).max) / 4, float(jnp.finfo(dtype).tiny) * 1e6):
+        S = jnp.asarray(s, dtype)
+        out = jq.pose.exp(xi.at[:, 3:].multiply(S))
+        np.testing.assert_array_equal(np.asarray(out[:, :4]), np.asarray(T[:, :4]))
+        np.testing.assert_allclose(np.asarray(out[:, 4:], np.float64) / s, T[:, 4:], rtol=tol, atol=tol, err_msg=f"exp {s}")
+        back = jq.pose.log(jnp.asarray(POSES, dtype).at[:, 4:].multiply(S))
+        np.testing.assert_allclose(np.asarray(back[:, 3:], np.float64) / s, twist[:, 3:], rtol=tol, atol=tol, err_msg=f"log {s}")
+
+
 def test_nan_and_zero_quaternion_propagate():
     """A NaN component (or a zero q) reaches every output that depends on it; none reads as 0."""
     T, B = jnp.asarray(POSES, jnp.float32), jnp.asarray(POSES_B, jnp.float32)

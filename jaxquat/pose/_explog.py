@@ -18,12 +18,14 @@ truncation error of the six-term series (about `θ¹⁰/1e9`): `s0` = 1.98 in fl
 
 from __future__ import annotations
 
+import functools
+
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
 from .._public import public
-from .._safe import _horner, atan_ratio, rescale, sinc_cos_sq
+from .._safe import _horner, half_angle_ratio, power_of_two_scale, rescale, sinc_cos_sq, unit_scale_at_zero
 from .._shapes import prepare
 from ._algebra import Pose, pack, split
 
@@ -75,10 +77,25 @@ def exp(xi: ArrayLike) -> Pose:
     k = 0.5 * sinc_h
     b = k * sinc_h  # (1 − cos θ)/θ² = ½ sinc²(θ/2)
     cc = _switched(s, _C, 1.0 - sinc_h * cos_h)  # (θ − sin θ)/θ³ with sin θ = θ sinc(θ/2) cos(θ/2)
-    wv = C.cross(w, v)
-    wwv = C.cross(w, wv)
-    t = tuple(vi + b * x + cc * y for vi, x, y in zip(v, wv, wwv))
+    t = _linear_in_translation(lambda v: tuple(vi + b * x + cc * y for vi, x, y in zip(v, *_crosses(w, v))), v)
     return pack((cos_h, *(k * wi for wi in w)), t)
+
+
+def _crosses(w, v):
+    """`(ω × v, ω × (ω × v))`."""
+    wv = C.cross(w, v)
+    return wv, C.cross(w, wv)
+
+
+def _linear_in_translation(f, v):
+    """`f(v)` for `f` linear in the vector `v` (components), evaluated on `v · 2^-k` and scaled back.
+
+    `ω × (ω × v)` reaches `θ²‖v‖` (π² ≈ 10 times ‖v‖): the translation part of `exp` and `log`
+    overflowed float32 for ‖v‖ above ~max/20 although the result is of the size of `v`. A power of
+    two is exact, so nothing changes elsewhere; `v = 0` keeps the scale 1 (`unit_scale_at_zero`)."""
+    # the float maximum, not `rescale`'s integer one on the bit patterns: that split exp's loop (4x slower)
+    scale, unscale = unit_scale_at_zero(*power_of_two_scale(functools.reduce(jnp.maximum, map(jnp.abs, v))))
+    return tuple(c * unscale for c in f([c * scale for c in v]))
 
 
 @public()
@@ -106,13 +123,11 @@ def log(T: ArrayLike) -> Twist:
     sign = jnp.where(lead < 0, -1.0, 1.0).astype(T.dtype)
     n2 = C.sumsq(*u)
     aw = jnp.abs(w)
-    r = atan_ratio(n2, aw)  # (θ/2) / ‖u‖
+    r = half_angle_ratio(n2, aw)  # (θ/2) / ‖u‖ (float32: a polynomial, no atan2; float64: atan2)
     k = 2.0 * sign * r
     omega = tuple(k * c for c in u)
     s = 4.0 * r * r * n2  # θ², smooth at the identity
     d = _switched(s, _D, 1.0 - aw * r)  # (θ/2) cot(θ/2) = |w| (θ/2)/‖u‖
-    wt = C.cross(omega, t)
-    wwt = C.cross(omega, wt)
-    v = tuple(ti - 0.5 * a + d * b for ti, a, b in zip(t, wt, wwt))
+    v = _linear_in_translation(lambda t: tuple(ti - 0.5 * a + d * b for ti, a, b in zip(t, *_crosses(omega, t))), t)
     out = C.stack(*omega, *v)
     return jnp.where((w * w + n2 > 0)[..., None], out, jnp.nan)
