@@ -13,7 +13,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
 from ._public import public
-from ._safe import abs0, atan2_nonneg, atan_ratio_series, rescale, rescale_split, series_threshold, sqrt0
+from ._safe import abs0, atan2_nonneg, atan_ratio_series, rescale, rescale_split, series_threshold, sin_cos, sqrt0
 from ._shapes import as_floats, float_dtype, prepare, quats
 
 Quat = Float[Array, "*batch 4"]
@@ -436,11 +436,13 @@ def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Quat:
         [0. 0. 0. 1.]
     """
     axis, angle = prepare("from_axis_angle", axis=(axis, 3), angle=(angle, ()))
-    *a, _ = rescale(*C.unstack(axis))
-    n2 = C.sumsq(*a)
-    half = 0.5 * angle
-    k = jnp.sin(half) / jnp.sqrt(n2)
-    w = jnp.where(n2 > 0, jnp.cos(half), jnp.nan)  # zero axis: NaN in every component
+    # float32: the polynomial sin/cos for |θ/2| < SINCOS_LIMIT (XLA's do not vectorise); larger
+    # angles, and float64, take XLA's. 11.5 -> 3.4 ms per 1e6 rows (a fused copy: 0.6 ms)
+    sin_h, cos_h = sin_cos(0.5 * angle)
+    a, for_norm, _, _ = rescale_split(*C.unstack(axis))  # `rescale`'s values; one loop (6.6 -> 3.4 ms)
+    n2 = C.sumsq(*for_norm)
+    k = sin_h / jnp.sqrt(n2)
+    w = jnp.where(n2 > 0, cos_h, jnp.nan)  # zero axis: NaN in every component
     return C.stack(w, *(k * c for c in a))
 
 

@@ -11,7 +11,7 @@ from jaxtyping import ArrayLike
 from . import _components as C
 from ._algebra import Quat, Vec3
 from ._public import public
-from ._safe import atan2_nonneg, rescale, sqrt0
+from ._safe import atan2_nonneg, rescale, sin_cos, sqrt0
 from ._shapes import prepare, quats
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
@@ -26,12 +26,11 @@ def _parse(fn: str, seq: str) -> tuple[list[int], bool]:
     return [_AXIS[c] for c in seq.lower()], seq.islower()
 
 
-def _elementary(axis: int, angle):
-    half = 0.5 * angle
-    zero = jnp.zeros_like(half)
+def _elementary(axis: int, sin_h, cos_h):
+    zero = jnp.zeros_like(sin_h)
     v = [zero, zero, zero]
-    v[axis] = jnp.sin(half)
-    return (jnp.cos(half), *v)
+    v[axis] = sin_h
+    return (cos_h, *v)
 
 
 @public(static=("seq",))
@@ -51,7 +50,9 @@ def from_euler(angles: ArrayLike, seq: str) -> Quat:
     """
     axes, extrinsic = _parse("from_euler", seq)
     angles = prepare("from_euler", angles=(angles, 3))
-    parts = [_elementary(a, angles[..., n]) for n, a in enumerate(axes)]
+    # float32: the polynomial sin/cos for half-angles below SINCOS_LIMIT (XLA's do not vectorise)
+    sin_h, cos_h = sin_cos(0.5 * angles)
+    parts = [_elementary(a, sin_h[..., n], cos_h[..., n]) for n, a in enumerate(axes)]
     first, second, third = parts if not extrinsic else parts[::-1]
     return C.stack(*C.hamilton(C.hamilton(first, second), third))
 

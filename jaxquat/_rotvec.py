@@ -44,7 +44,7 @@ def to_rotvec(q: ArrayLike) -> Vec3:
 
     Examples:
         >>> import jaxquat as jq
-        >>> print(jq.to_rotvec(jq.from_axis_angle([0.0, 1.0, 0.0], 2.0)))
+        >>> print(jq.to_rotvec(jq.from_axis_angle([0.0, 1.0, 0.0], 2.0)).round(6))  # float32: within an ulp or two
         [0. 2. 0.]
     """
     q = quats("to_rotvec", q=q)

@@ -87,7 +87,12 @@ def _sincos_poly(x):
         r = r - k * part
     z = r * r
     sin_r = r + r * z * _horner(z, _SINF)
-    cos_r = 1.0 - 0.5 * z + z * z * _horner(z, _COSF)
+    # fdlibm's compensated form: `(1 − w) − hz` is the rounding error of `w = 1 − hz` exactly
+    # (Sterbenz), so the sum rounds once. `1 − z/2 + ...` alone was not correctly rounded for 26 %
+    # of |r| ≤ π/4 (3.6 % now), cos(π/4) among them: from_axis_angle(z, π/2) rotated x to 0.99999994 y
+    hz = 0.5 * z
+    w = 1.0 - hz
+    cos_r = w + (((1.0 - w) - hz) + z * z * _horner(z, _COSF))
     quadrant = k.astype(jnp.int32) & 3  # sin x = (sin r, cos r, −sin r, −cos r)[quadrant]
     odd = (quadrant & 1) == 1
     sin_x, cos_x = jnp.where(odd, cos_r, sin_r), jnp.where(odd, sin_r, cos_r)
@@ -141,6 +146,17 @@ def with_sincos(fn, reach, *operands, staged=False):
     # ran 1.5x slower with the boundary than without (benchmarks/ab_hostile.py --dtype float64)
     far = jnp.any(jnp.abs(reach) >= SINCOS_LIMIT)
     return lax.cond(far, lambda *a: fn(sincos_xla, *a), lambda *a: fn(near, *a), *operands)
+
+
+def sin_cos(x):
+    """`(sin x, cos x)` on the fastest exact choice (`with_sincos`, one cond whose only operand is `x`).
+
+    For kernels whose sines are of their raw inputs (`from_axis_angle`, `from_euler`): the pair
+    comes out of the cond stacked and the kernel is assembled outside it (the whole kernel inside
+    the cond made `from_euler` 5x slower than XLA's sines: the cond materialised its pieces).
+    """
+    out = with_sincos(lambda sincos, x: jnp.stack(sincos(x)), x, x)
+    return out[0], out[1]
 
 
 def _horner(s, coefficients):
