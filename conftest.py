@@ -79,6 +79,12 @@ SLOW = {  # node id -> what the quick tier runs instead
     "test_hostile_fit.py::test_gradient_in_the_weights_through_jaxopt_robust_fits[jaxopt-gauss-newton]":
         "test_fit.py::test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap[jaxopt-gauss-newton]"
         " (jaxopt's implicit gradient) and the same robust fit forward",
+    "test_hostile_fit.py::test_gradient_in_the_weights_through_jaxopt_robust_fits[jaxopt-levenberg-marquardt]":
+        "test_fit.py::test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap[jaxopt-gauss-newton]"
+        " (jaxopt's implicit gradient) and the same robust fit forward",
+    "test_hostile_fit.py::test_gradient_in_the_weights_through_jaxopt_robust_fits[jaxopt-lbfgs]":
+        "test_fit.py::test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap[jaxopt-gauss-newton]"
+        " (jaxopt's implicit gradient) and the same robust fit forward",
     "test_hostile_fit.py::test_iterative_solver_on_hostile_batch_and_zero_points[jaxopt-lbfgs]":
         "the same hostile batch for levenberg-marquardt (optimistix) and jaxopt-gauss-newton (jaxopt)",
     "test_hostile_fit.py::test_iterative_solver_on_hostile_batch_and_zero_points[jaxopt-levenberg-marquardt]":

@@ -126,9 +126,10 @@ def test_irls_steps_takes_numpy_integers_but_not_floats_or_bools():
             jq.fit.pose(SRC, TGT, loss="huber", irls_steps=bad)
 
 
-# jaxopt-lbfgs shares the fix (the same `args`) and raised the same error; one solver here keeps
-# the suite's time (each jaxopt implicit gradient compiles for ~40 s on 2 cores)
-@pytest.mark.parametrize("solver", ["jaxopt-gauss-newton"])
+# Each jaxopt implicit gradient compiles for ~40 s on 2 cores: all three run in the slow tier only
+# (conftest.py SLOW). Levenberg–Marquardt had a second leak of its own (jaxopt's `__post_init__`
+# builds its damping bounds with `jnp.asarray`, a tracer inside our trace: fit/_iterative.py).
+@pytest.mark.parametrize("solver", ["jaxopt-gauss-newton", "jaxopt-levenberg-marquardt", "jaxopt-lbfgs"])
 def test_gradient_in_the_weights_through_jaxopt_robust_fits(x64, solver):
     # Regression: jaxopt's implicit differentiation met the loss scale as a closed-over tracer and
     # raised "No constant handler for type DynamicJaxprTracer". Oracle: central differences of
@@ -143,9 +144,11 @@ def test_gradient_in_the_weights_through_jaxopt_robust_fits(x64, solver):
                             atol=1e-13, rtol=1e-13).quaternion @ probe)
 
     g = np.asarray(jax.jit(jax.grad(f))(w))
-    h = 1e-6 * np.eye(len(SRC))
+    # step 1e-4: the solvers stop at a gradient norm of ~1e-11 (Levenberg–Marquardt close to it),
+    # noise of ~1e-7 in the differences; truncation error ~1e-9
+    h = 1e-4 * np.eye(len(SRC))
     both = np.asarray(f(jnp.concatenate([w[None] + h, w[None] - h])))
-    fd = (both[: len(SRC)] - both[len(SRC):]) / 2e-6
+    fd = (both[: len(SRC)] - both[len(SRC):]) / 2e-4
     assert np.abs(g).max() > 1e-3  # the weights matter: a zero gradient would be wrong
     np.testing.assert_allclose(g, fd, atol=1e-6, rtol=1e-4)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
+import numpy as np
 import optimistix as optx
 
 from .._algebra import multiply
@@ -91,6 +92,26 @@ def _dense_solve(matvec, b, ridge=0.0, init=None):
     return psd_solve(jax.vmap(matvec)(eye) + ridge * eye, b)  # A is symmetric: rows = columns
 
 
+def _standard_promotion(solver_class):
+    """`solver_class` whose iterations trace under standard dtype promotion wherever they are traced.
+
+    jaxopt's Levenberg–Marquardt multiplies bool and float arrays. A `with` around `run` covers the
+    first trace only: under `jit(grad(...))` JAX traces the solver's forward again, later and
+    outside that block, and under strict promotion (the test suite's, or a user's) it raised.
+    """
+
+    class Promoting(solver_class):
+        def _run(self, *args, **kwargs):
+            with jax.numpy_dtype_promotion("standard"):
+                return super()._run(*args, **kwargs)
+
+        def optimality_fun(self, *args, **kwargs):
+            with jax.numpy_dtype_promotion("standard"):
+                return super().optimality_fun(*args, **kwargs)
+
+    return Promoting
+
+
 def _run_jaxopt(residual, y0, args, solver, tol, max_steps, implicit=True):
     import warnings
 
@@ -109,7 +130,14 @@ def _run_jaxopt(residual, y0, args, solver, tol, max_steps, implicit=True):
         opt = jaxopt.GaussNewton(residual_fun=lambda y, *a: residual(y, a), **common)
     else:
         dense = {} if implicit else {"solver": _dense_solve}  # per-point problems keep the default
-        opt = jaxopt.LevenbergMarquardt(residual_fun=lambda y, *a: residual(y, a), **common, **dense)
+        opt = _standard_promotion(jaxopt.LevenbergMarquardt)(
+            residual_fun=lambda y, *a: residual(y, a), **common, **dense)
+        # jaxopt builds its damping bounds with `jnp.asarray` in `__post_init__`: inside our trace
+        # that is a tracer (JAX ≥ 0.7 stages constants), stored on the solver and met again by
+        # its implicit derivative, outside the trace ("No constant handler for type
+        # DynamicJaxprTracer" in reverse mode through a robust fit). NumPy constants instead.
+        bound = np.asarray(2.0**32, dtype=jax.dtypes.canonicalize_dtype(float))
+        opt.damping_factor_max = opt.increase_factor_max = bound
     with jax.numpy_dtype_promotion("standard"):  # jaxopt itself mixes bool and float arrays
         y, state = opt.run(y0, *args)
     return y, state.error <= tol, state.iter_num
