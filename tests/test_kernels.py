@@ -157,3 +157,36 @@ def test_log_and_to_rotvec_exact_in_the_top_binades_of_float32():
         np.testing.assert_allclose(jq.to_rotvec(q), np.full(3, 2 * np.pi / 3 / np.sqrt(3)), rtol=1e-6)
         np.testing.assert_allclose(jq.log(q)[1:], np.full(3, np.pi / 3 / np.sqrt(3)), rtol=1e-6)
         np.testing.assert_allclose(jq.power(q, 0.5)[1:] / np.sqrt(s), np.full(3, 0.5 / np.sqrt(3)), rtol=1e-5)
+
+
+def test_from_axis_angle_and_from_euler_on_both_sides_of_the_limit():
+    # Both build their half-angle sines with `_safe.sin_cos`: the polynomial below SINCOS_LIMIT,
+    # XLA's sin/cos once any |θ/2| in the batch reaches it (a batch-level cond; under vmap a
+    # select). Oracle: SciPy in float64 on the same float32 angles (exactly representable).
+    from scipy.spatial.transform import Rotation
+
+    angles = np.array([0.3, -2.0, 2 * SINCOS_LIMIT - 8.0, -3e4, 1e6], np.float32)
+    axis = np.array([1.0, -2.0, 0.5], np.float32)
+    ref = Rotation.from_rotvec(np.outer(angles.astype(np.float64), axis / np.linalg.norm(axis.astype(np.float64))))
+    ref_q = np.roll(ref.as_quat(canonical=False), 1, axis=-1)  # scalar-first, the same branch (cos(θ/2))
+    # float32 θ/2 is exact; the bound is the sine's rounding at |θ/2| (XLA's and the polynomial's)
+    bound = 8 * np.finfo(np.float32).eps * np.maximum(1.0, 0.5 * np.abs(angles.astype(np.float64)))[:, None]
+    near = np.abs(angles) < 2 * SINCOS_LIMIT  # the rows that can take the polynomial
+    for name, fn in [("eager", jq.from_axis_angle), ("jit", jax.jit(jq.from_axis_angle)),
+                     ("vmap", jax.vmap(jq.from_axis_angle, in_axes=(None, 0)))]:
+        for rows in (near, np.ones_like(near)):  # a batch below the limit, and one across it
+            out = np.asarray(fn(jnp.asarray(axis), jnp.asarray(angles[rows])), np.float64)
+            assert np.all(np.abs(out - ref_q[rows]) <= bound[rows]), (name, rows, out - ref_q[rows])
+    euler = np.array([[0.3, -2.0, 1.1], [2.5, 0.7, -3.0], [2 * SINCOS_LIMIT - 8.0, -0.4, 1.0],
+                      [-3e4, 0.2, 0.1], [1e6, 1.0, 2.0]], np.float32)
+    near = np.all(np.abs(euler) < 2 * SINCOS_LIMIT, axis=-1)
+    for seq in ("xyz", "ZXZ"):
+        want = np.roll(Rotation.from_euler(seq, euler.astype(np.float64)).as_quat(canonical=False), 1, axis=-1)
+        for rows in (near, np.ones_like(near)):
+            got = np.asarray(jax.jit(jq.from_euler, static_argnums=1)(jnp.asarray(euler[rows]), seq), np.float64)
+            # up to the sign of q (a convention of each composition); three factors' roundings
+            err = np.minimum(np.abs(got - want[rows]).max(-1), np.abs(got + want[rows]).max(-1))
+            scale = 4 * np.finfo(np.float32).eps * (1.0 + 0.5 * np.abs(euler[rows].astype(np.float64)).sum(-1))
+            assert np.all(err <= scale), (seq, rows, err / scale)
+    nan = np.asarray(jq.from_axis_angle(jnp.asarray(axis), jnp.asarray([np.nan, np.inf], jnp.float32)))
+    assert np.all(np.isnan(nan))
