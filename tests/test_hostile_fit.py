@@ -126,15 +126,15 @@ def test_irls_steps_takes_numpy_integers_but_not_floats_or_bools():
             jq.fit.pose(SRC, TGT, loss="huber", irls_steps=bad)
 
 
-# Each jaxopt implicit gradient compiles for ~40 s on 2 cores: all three run in the slow tier only
-# (conftest.py SLOW). Levenberg–Marquardt had a second leak of its own (jaxopt's `__post_init__`
-# builds its damping bounds with `jnp.asarray`, a tracer inside our trace: fit/_iterative.py).
+# Levenberg–Marquardt had a second leak of its own (jaxopt's `__post_init__` builds its damping
+# bounds with `jnp.asarray`, a tracer inside our trace), before robust jaxopt fits took their
+# derivative from a Newton step instead of jaxopt's `custom_vjp` (fit/_iterative.py).
 @pytest.mark.parametrize("solver", ["jaxopt-gauss-newton", "jaxopt-levenberg-marquardt", "jaxopt-lbfgs"])
 def test_gradient_in_the_weights_through_jaxopt_robust_fits(x64, solver):
     # Regression: jaxopt's implicit differentiation met the loss scale as a closed-over tracer and
-    # raised "No constant handler for type DynamicJaxprTracer". Oracle: central differences of
-    # the fitted optimum in every weight (one batched forward fit; an optimistix implicit
-    # gradient as a second oracle compiled for ~30 s more).
+    # raised "No constant handler for type DynamicJaxprTracer", and forward mode raised (a
+    # custom_vjp). Oracle: central differences of the fitted optimum in every weight (one
+    # batched forward fit), in reverse and forward mode.
     src, tgt = jnp.asarray(SRC, jnp.float64), jnp.asarray(TGT, jnp.float64)
     w = jnp.linspace(0.5, 2.0, len(SRC))
     probe = jnp.arange(1.0, 5.0)
@@ -151,6 +151,9 @@ def test_gradient_in_the_weights_through_jaxopt_robust_fits(x64, solver):
     fd = (both[: len(SRC)] - both[len(SRC):]) / 2e-4
     assert np.abs(g).max() > 1e-3  # the weights matter: a zero gradient would be wrong
     np.testing.assert_allclose(g, fd, atol=1e-6, rtol=1e-4)
+    u = np.cos(np.arange(len(SRC)))  # forward mode along one direction: the same derivative
+    tangent = float(jax.jit(lambda v, d: jax.jvp(f, (v,), (d,))[1])(w, jnp.asarray(u)))
+    np.testing.assert_allclose(tangent, fd @ u, atol=1e-6, rtol=1e-4)
 
 
 def test_invalid_values_under_jit_are_nan_and_unconverged():

@@ -50,9 +50,10 @@ def _residual_fn(translation, scale, loss):
     """The per-point residuals in the chart, `residual(y, (q0, t0, s0, source, target, w[, loss_scale]))`.
 
     Every array the residual depends on, `loss_scale` included, travels in `args`, never in the
-    closure: jaxopt's implicit differentiation (`custom_root`) differentiates only its explicit
-    arguments, and a traced `loss_scale` closed over (the default scale is estimated from the
-    data) leaked into the derivative's program ("No constant handler for DynamicJaxprTracer").
+    closure: implicit differentiation (optimistix's adjoint; jaxopt's `custom_root`, used before
+    `_newton_polish`) differentiates only explicit arguments, and a traced `loss_scale` closed
+    over (the default scale is estimated from the data) leaked into the derivative's program
+    ("No constant handler for DynamicJaxprTracer").
     """
     def residual(y, args):
         q0, t0, s0, source, target, w, *loss_scale = args
@@ -112,30 +113,29 @@ def _standard_promotion(solver_class):
     return Promoting
 
 
-def _run_jaxopt(residual, y0, args, solver, tol, max_steps, implicit=True):
+def _run_jaxopt(residual, y0, args, solver, tol, max_steps):
     import warnings
 
     with warnings.catch_warnings():  # "JAXopt is no longer maintained" (DeprecationWarning)
         warnings.simplefilter("ignore", DeprecationWarning)
         import jaxopt
-    # `implicit=False` (the compressed problem: its arguments are constants, the derivative comes
-    # from the Newton polish): no custom_root wrapper to trace
+    # implicit_diff=False: the arguments are constants, the derivative comes from a Newton step at
+    # the answer (`_polish`, `_newton_polish`), so there is no custom_root wrapper to trace.
     # unroll=False: jaxopt's "auto" unrolls whenever implicit_diff is off, i.e. runs all
     # `max_steps` iterations as a masked scan (jaxopt Gauss–Newton at 10³ × 100 ran 9x slower
     # for its one step; LBFGS ~25 s per call at 10⁴ × 100)
-    common = dict(maxiter=max_steps, tol=tol, implicit_diff=implicit, unroll=False)
+    common = dict(maxiter=max_steps, tol=tol, implicit_diff=False, unroll=False)
     if solver == "jaxopt-lbfgs":
         opt = jaxopt.LBFGS(fun=lambda y, *a: 0.5 * jnp.sum(residual(y, a) ** 2), **common)
     elif solver == "jaxopt-gauss-newton":
         opt = jaxopt.GaussNewton(residual_fun=lambda y, *a: residual(y, a), **common)
     else:
-        dense = {} if implicit else {"solver": _dense_solve}  # per-point problems keep the default
         opt = _standard_promotion(jaxopt.LevenbergMarquardt)(
-            residual_fun=lambda y, *a: residual(y, a), **common, **dense)
+            residual_fun=lambda y, *a: residual(y, a), solver=_dense_solve, **common)
         # jaxopt builds its damping bounds with `jnp.asarray` in `__post_init__`: inside our trace
-        # that is a tracer (JAX ≥ 0.7 stages constants), stored on the solver and met again by
-        # its implicit derivative, outside the trace ("No constant handler for type
-        # DynamicJaxprTracer" in reverse mode through a robust fit). NumPy constants instead.
+        # that is a tracer (JAX ≥ 0.7 stages constants), stored on the solver, where anything
+        # tracing it again outside this trace meets it ("No constant handler for type
+        # DynamicJaxprTracer", once in jaxopt's implicit derivative). NumPy constants instead.
         bound = np.asarray(2.0**32, dtype=jax.dtypes.canonicalize_dtype(float))
         opt.damping_factor_max = opt.increase_factor_max = bound
     with jax.numpy_dtype_promotion("standard"):  # jaxopt itself mixes bool and float arrays
@@ -149,7 +149,8 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     The chart is re-centred once at the first solution and the solve repeated: the second solve
     starts at (nearly) the optimum, costs a few steps, and removes early stops of some solvers
     (optimistix Dogleg stopped 2e-10 rad short, whatever its tolerances, from a 60° start).
-    Derivatives: optimistix's (or jaxopt's) implicit differentiation of the optimum.
+    Derivatives: optimistix's implicit differentiation of the optimum; for jaxopt, a Newton step
+    at its answer (`_newton_polish`: jaxopt's own implicit derivative is reverse mode only).
     """
     dtype = source.dtype
     if jax.config.jax_enable_x64 and dtype != jnp.float64:
@@ -163,12 +164,28 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     return q, t, s, converged, steps1 + steps2
 
 
-def _run(residual, y0, args, solver, rtol, atol, max_steps, implicit=True):
+def _run(residual, y0, args, solver, rtol, atol, max_steps):
     if isinstance(solver, str) and solver.startswith("jaxopt"):
         # jaxopt's stopping measure is a gradient norm, not a step size: 100·atol reaches the
         # same 1e-10 rad as optimistix on the tests' problems without running to max_steps
-        return _run_jaxopt(residual, y0, args, solver, 100 * atol, max_steps, implicit)
+        return _run_jaxopt(residual, y0, args, solver, 100 * atol, max_steps)
     return _run_optimistix(residual, y0, args, solver, rtol, atol, max_steps)
+
+
+def _newton_polish(residual, y, args, tol):
+    """One Newton step on f = ½‖r(y; args)‖² at the solver's (constant) answer `y`.
+
+    At a minimum the gradient g(y*; args) is 0, so `y* − H⁻¹ g` has the value y* (polished) and,
+    by the implicit function theorem, the minimiser's derivative `−H⁻¹ ∂g/∂args` (the compressed
+    problem's `_polish`, here on the per-point residuals: H is p × p, p ≤ 7). The value moves only
+    by a step ≤ tol with H positive definite; the derivative is there either way.
+    """
+    objective = lambda y: 0.5 * jnp.sum(residual(y, args) ** 2)  # noqa: E731
+    g, h = jax.grad(objective)(y), jax.hessian(objective)(y)
+    step = -psd_solve(h, g)
+    definite = jnp.all(jnp.diagonal(psd_cholesky(h)) > 0)
+    near = definite & (jnp.max(jnp.abs(jax.lax.stop_gradient(step))) <= tol)
+    return y + jnp.where(near, step, step - jax.lax.stop_gradient(step))
 
 
 def _stationary(residual, y, args, atol):
@@ -186,7 +203,15 @@ def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, 
     if loss is not None:
         args += (jnp.asarray(loss_scale, source.dtype),)
     residual = _residual_fn(translation, scale, loss)
-    y, converged, steps = _run(residual, jnp.zeros(p, source.dtype), args, solver, rtol, atol, max_steps)
+    y0 = jnp.zeros(p, source.dtype)
+    if isinstance(solver, str) and solver.startswith("jaxopt"):
+        # jaxopt's implicit derivative is a `custom_vjp`: reverse mode only, and ~40 s to compile
+        # per solver. Its loop runs on constants instead, and one Newton step gives the same
+        # implicit derivative in plain jnp, forward and reverse (`_newton_polish`)
+        y, converged, steps = _run(residual, y0, jax.lax.stop_gradient(args), solver, rtol, atol, max_steps)
+        y = _newton_polish(residual, jax.lax.stop_gradient(y), args, atol)
+    else:
+        y, converged, steps = _run(residual, y0, args, solver, rtol, atol, max_steps)
     stationary = _stationary(residual, y, args, atol)
     q, t, s = _unpack(y, *args[:3], translation, scale)
     return q, t, s, converged | stationary, steps
@@ -339,8 +364,7 @@ def solve_compressed(m, q0, s0, *, scale, solver, rtol, atol, max_steps):
     args = (skip, s, unit * (to_matrix(q) @ low), unit * x.T)
     tols = (rtol, atol) if isinstance(solver, str) and solver.startswith("jaxopt") else (  # a gradient test
         _iteration_tol(rtol), _iteration_tol(atol))
-    y, ok, steps = _run(_compressed_residual(scale), jnp.zeros(3 + scale, dtype), args, solver, *tols, max_steps,
-                        implicit=False)
+    y, ok, steps = _run(_compressed_residual(scale), jnp.zeros(3 + scale, dtype), args, solver, *tols, max_steps)
     q, s = _chart_quat(y[:3], q), s * jnp.exp(y[3]) if scale else s
     q, s = _polish(q, s, m, scale, ok, _iteration_tol(atol))
     # the answer is certified where it is stationary to atol; degenerate data (H singular, never
