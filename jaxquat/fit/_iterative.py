@@ -12,7 +12,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
-import numpy as np
 import optimistix as optx
 
 from .._algebra import multiply
@@ -93,26 +92,6 @@ def _dense_solve(matvec, b, ridge=0.0, init=None):
     return psd_solve(jax.vmap(matvec)(eye) + ridge * eye, b)  # A is symmetric: rows = columns
 
 
-def _standard_promotion(solver_class):
-    """`solver_class` whose iterations trace under standard dtype promotion wherever they are traced.
-
-    jaxopt's Levenberg–Marquardt multiplies bool and float arrays. A `with` around `run` covers the
-    first trace only: under `jit(grad(...))` JAX traces the solver's forward again, later and
-    outside that block, and under strict promotion (the test suite's, or a user's) it raised.
-    """
-
-    class Promoting(solver_class):
-        def _run(self, *args, **kwargs):
-            with jax.numpy_dtype_promotion("standard"):
-                return super()._run(*args, **kwargs)
-
-        def optimality_fun(self, *args, **kwargs):
-            with jax.numpy_dtype_promotion("standard"):
-                return super().optimality_fun(*args, **kwargs)
-
-    return Promoting
-
-
 def _run_jaxopt(residual, y0, args, solver, tol, max_steps):
     import warnings
 
@@ -130,14 +109,7 @@ def _run_jaxopt(residual, y0, args, solver, tol, max_steps):
     elif solver == "jaxopt-gauss-newton":
         opt = jaxopt.GaussNewton(residual_fun=lambda y, *a: residual(y, a), **common)
     else:
-        opt = _standard_promotion(jaxopt.LevenbergMarquardt)(
-            residual_fun=lambda y, *a: residual(y, a), solver=_dense_solve, **common)
-        # jaxopt builds its damping bounds with `jnp.asarray` in `__post_init__`: inside our trace
-        # that is a tracer (JAX ≥ 0.7 stages constants), stored on the solver, where anything
-        # tracing it again outside this trace meets it ("No constant handler for type
-        # DynamicJaxprTracer", once in jaxopt's implicit derivative). NumPy constants instead.
-        bound = np.asarray(2.0**32, dtype=jax.dtypes.canonicalize_dtype(float))
-        opt.damping_factor_max = opt.increase_factor_max = bound
+        opt = jaxopt.LevenbergMarquardt(residual_fun=lambda y, *a: residual(y, a), solver=_dense_solve, **common)
     with jax.numpy_dtype_promotion("standard"):  # jaxopt itself mixes bool and float arrays
         y, state = opt.run(y0, *args)
     return y, state.error <= tol, state.iter_num
@@ -183,9 +155,15 @@ def _newton_polish(residual, y, args, tol):
     objective = lambda y: 0.5 * jnp.sum(residual(y, args) ** 2)  # noqa: E731
     g, h = jax.grad(objective)(y), jax.hessian(objective)(y)
     step = -psd_solve(h, g)
-    definite = jnp.all(jnp.diagonal(psd_cholesky(h)) > 0)
+    return y + _derivative_step(step, jnp.all(jnp.diagonal(psd_cholesky(h)) > 0), tol)
+
+
+def _derivative_step(step, definite, tol, converged=False):
+    """`step` where it may move the answer (the solver converged, or the step is ≤ tol with H
+    definite: away from the optimum a Newton step may go anywhere); elsewhere a step whose value is
+    0 and whose derivative is the step's (the implicit derivative, correct at the optimum only)."""
     near = definite & (jnp.max(jnp.abs(jax.lax.stop_gradient(step))) <= tol)
-    return y + jnp.where(near, step, step - jax.lax.stop_gradient(step))
+    return jnp.where(converged | near, step, step - jax.lax.stop_gradient(step))
 
 
 def _stationary(residual, y, args, atol):
@@ -313,8 +291,7 @@ def _polish(q, s, m, scale, converged, tol):
     only, like any implicit derivative).
     """
     step, definite = _newton(q, s, m, scale)
-    near = definite & (jnp.max(jnp.abs(jax.lax.stop_gradient(step))) <= tol)
-    step = jnp.where(converged | near, step, step - jax.lax.stop_gradient(step))
+    step = _derivative_step(step, definite, tol, converged)
     return _chart_quat(step[:3], q), s * jnp.exp(step[3]) if scale else s
 
 
