@@ -6,17 +6,20 @@ catches reliance on implicit broadcasting. x64 is *not* enabled globally: the fl
 through the `dtype` fixture.
 
 Compile time. The suite compiles thousands of small programs (check_grads, solvers) and runs each
-on tiny inputs, so LLVM's optimisation passes dominate its time on 2 cores. The tests therefore
-compile with `--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true`
-(measured ~40 % less wall time on the heaviest tests) unless XLA_FLAGS already names them. This
-changes how XLA:CPU schedules and vectorises, not the arithmetic the programs specify; tolerances
-cover the rounding differences (FMA contraction). Subprocesses (notebooks, the sharding check,
-the CLI) inherit the setting. Benchmarks never use it.
+on tiny inputs, so compiling dominates its time on 2 cores. The tests therefore compile with
+`--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true` (no LLVM
+optimisation passes: measured ~40 % less wall time on the heaviest tests) and
+`--xla_cpu_use_fusion_emitters=false` (XLA:CPU's older loop emitters for fusions, which compile in
+about half the time: 437 -> 269 s of CPU for test_gradient_contract.py + test_conversions.py), unless
+XLA_FLAGS already names the optimisation level. These change how XLA:CPU generates code, not the
+arithmetic the programs specify; tolerances cover the rounding differences (FMA contraction).
+Subprocesses (notebooks, the sharding check, the CLI) inherit the setting. Benchmarks never use it.
 """
 
 import os
 
-_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+_FAST_COMPILE = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+                 " --xla_cpu_use_fusion_emitters=false")
 # The fast flags leave out LLVM's passes, and with them changes of rounding (FMA contraction,
 # vectorised reductions) that users' programs see: tests asserting exact results that hold only if
 # a formulation survives those changes (gradient exactly 0 at bit-identical inputs) are marked
@@ -185,7 +188,52 @@ def _slow(item) -> bool:
     return params.get("dtype") == "float64" and module not in _BOTH_DTYPES_IN_QUICK_TIER
 
 
+# --- scheduling over the pytest-xdist workers --------------------------------------------------
+# Each test module runs whole on one worker (xdist's "loadfile" distribution): its tests share the
+# programs they trace and compile (a module's functions, jitted once, called at many points), and
+# with tests of one module spread over both workers each worker traced and compiled them again.
+# Measured on test_gradient_contract.py + test_conversions.py with 2 workers: 593 -> 437 s of CPU.
+# Modules are handed out longest first (the longest-processing-time rule), so that the run does not
+# end with one worker on a long module and the other idle. Seconds of one quick-tier run on a
+# 2-core AMD EPYC host; they decide only the order, never what runs. Others follow, in file order.
+_MODULE_SECONDS = {
+    "test_notebooks.py": 270, "test_fit.py": 250, "test_gradient_contract.py": 230,
+    "test_hostile_fit.py": 200, "test_compiled_rounding.py": 200, "test_conversions.py": 140,
+    "test_metrics.py": 120, "test_hostile_primitives.py": 100, "test_losses.py": 90,
+    "test_interpolate.py": 80, "test_pose_grads.py": 70, "test_sampling_mean.py": 65,
+    "test_representations.py": 65, "test_hostile_pose_metrics.py": 60, "test_pose.py": 50,
+    "test_input_policy.py": 40, "test_cli.py": 35,
+}
+# Modules whose tests are work units of their own (below): each test runs a subprocess or a
+# notebook kernel of its own and shares nothing with the others, so both workers can take them.
+_UNIT_PER_TEST = ("test_notebooks.py", "test_compiled_rounding.py")
+
+
+@pytest.hookimpl(optionalhook=True)  # xdist off (-p no:xdist, the compiled_rounding run): no hook
+def pytest_xdist_make_scheduler(config, log):
+    from xdist.scheduler import LoadFileScheduling
+
+    class ByModule(LoadFileScheduling):
+        """A module per work unit, but a test per unit in `_UNIT_PER_TEST`."""
+
+        def _split_scope(self, nodeid):
+            module = nodeid.partition("::")[0]
+            return nodeid if module.endswith(_UNIT_PER_TEST) else module
+
+    return ByModule(config, log)
+
+
+def _longest_first(items):
+    seconds = {}
+    for item in items:
+        module = item.nodeid.partition("::")[0]
+        seconds.setdefault(module, _MODULE_SECONDS.get(module.rpartition("/")[2], 0))
+    rank = {module: n for n, module in enumerate(sorted(seconds, key=lambda m: -seconds[m]))}  # stable
+    items.sort(key=lambda item: rank[item.nodeid.partition("::")[0]])  # keeps each module's own order
+
+
 def pytest_collection_modifyitems(config, items):
+    _longest_first(items)
     if FAST_COMPILE:
         elsewhere = pytest.mark.skip(reason="compiled_rounding: run by tests/test_compiled_rounding.py in a "
                                      "subprocess under the default compiler flags")

@@ -16,6 +16,7 @@ the same failure instead of running it again.
 from __future__ import annotations
 
 import fcntl
+import importlib.util
 import os
 import sys
 from contextlib import contextmanager
@@ -25,11 +26,18 @@ import nbformat
 from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError
 
-NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOK_DIR = ROOT / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
-_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+_FAST_COMPILE = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+                 " --xla_cpu_use_fusion_emitters=false")  # conftest.py's
 # Metadata key of an error that no cell holds as its output (a timeout, a dead kernel).
 _FAILURE = "jaxquat_execution_failure"
+
+# docs/make_figures.py defines which cells draw the README's figures (tags `figure:NAME`).
+_spec = importlib.util.spec_from_file_location("make_figures", ROOT / "docs" / "make_figures.py")
+make_figures = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(make_figures)
 
 
 def cache_dir(tmp_path_factory) -> Path:
@@ -117,7 +125,8 @@ def all_executed(tmp_path_factory) -> dict[str, nbformat.NotebookNode]:
 
 
 def problems(name: str, nb: nbformat.NotebookNode) -> list[str]:
-    """Why an executed notebook is not acceptable: errors, or no figure. Empty if it is."""
+    """Why an executed notebook is not acceptable: errors, no figure, or a cell tagged
+    `figure:NAME` (a README figure) that drew none. Empty if it is."""
     found = []
     if _FAILURE in nb.metadata:
         found.append(f"{name}: {nb.metadata[_FAILURE]}")
@@ -127,4 +136,9 @@ def problems(name: str, nb: nbformat.NotebookNode) -> list[str]:
                 found.append(f"{name}, cell {i}: {out.ename}: {out.evalue}")
     if not any("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", [])):
         found.append(f"{name}: no figure was drawn")
+    # checked here, on the run test_notebooks.py makes, not by a test of its own that would wait
+    # for another worker's run of the same notebook
+    silent = sorted(set(make_figures.tagged_cells(nb)) - set(make_figures.figures_in(nb)))
+    if silent:
+        found.append(f"{name}: the cells tagged {silent} drew no figure (docs/make_figures.py)")
     return found

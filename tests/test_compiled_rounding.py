@@ -18,15 +18,33 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
+# Two subprocesses, which the pytest-xdist workers share out (each is a work unit of its own,
+# conftest.py), each collecting only its modules: one per module cost ~15 s of start-up apiece.
+GROUPS = {
+    "primitives": ["test_hostile_primitives.py", "test_losses.py", "test_public.py"],
+    "metrics-and-contract": ["test_hostile_pose_metrics.py", "test_metrics.py", "test_gradient_contract.py"],
+}
+
+
+def test_every_module_with_marked_tests_is_run_here(request):
+    grouped = {m for modules in GROUPS.values() for m in modules}
+    marking = {p.name for p in (ROOT / "tests").glob("test_*.py")
+               if p.name != "test_compiled_rounding.py" and "mark.compiled_rounding" in p.read_text()}
+    collected = {item.nodeid.partition("::")[0].rpartition("/")[2] for item in request.session.items
+                 if item.get_closest_marker("compiled_rounding")}
+    assert marking | collected <= grouped, f"add {sorted((marking | collected) - grouped)} to GROUPS"
+
+
 @pytest.mark.skipif(bool(os.environ.get("JAXQUAT_DEFAULT_COMPILER")),
                     reason="already under the default compiler: the marked tests run in this process")
-def test_exact_results_under_the_default_compiler(request):
+@pytest.mark.parametrize("group", GROUPS)
+def test_exact_results_under_the_default_compiler(request, group):
     env = dict(os.environ, JAXQUAT_DEFAULT_COMPILER="1")
     env.pop("PYTEST_XDIST_WORKER", None)  # a run of its own (conftest.py: its compilation cache is reused)
     env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
-                                if "optimization_level" not in f and "expensive_passes" not in f)
+                                if not any(k in f for k in ("optimization_level", "expensive_passes", "fusion_emitters")))
     args = [sys.executable, "-m", "pytest", "-q", "-p", "no:xdist", "-m", "compiled_rounding", "-o", "addopts=",
-            "-p", "no:cacheprovider", "tests"]
+            "-p", "no:cacheprovider", *(f"tests/{m}" for m in GROUPS[group])]
     if request.config.getoption("--all"):
         args.append("--all")
     run = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
