@@ -220,6 +220,9 @@ def pytest_xdist_make_scheduler(config, log):
             module = nodeid.partition("::")[0]
             return nodeid if module.endswith(_UNIT_PER_TEST) else module
 
+    # xdist reorders the units by their number of tests unless told not to, which sent the
+    # one-test units (notebooks, subprocesses) to the end of the run: keep the order above
+    config.option.loadscopereorder = False
     return ByModule(config, log)
 
 
