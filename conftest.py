@@ -193,9 +193,9 @@ def _slow(item) -> bool:
 # programs they trace and compile (a module's functions, jitted once, called at many points), and
 # with tests of one module spread over both workers each worker traced and compiled them again.
 # Measured on test_gradient_contract.py + test_conversions.py with 2 workers: 593 -> 437 s of CPU.
-# Modules are handed out longest first (the longest-processing-time rule), so that the run does not
-# end with one worker on a long module and the other idle. Seconds of one quick-tier run on a
-# 2-core AMD EPYC host; they decide only the order, never what runs. Others follow, in file order.
+# Collection puts the costliest modules first (seconds of one quick-tier run on a 2-core AMD EPYC
+# host; they decide only the order, never what runs; others follow in file order): the order of a
+# run without xdist, and of the units xdist's own reorder leaves tied (below).
 _MODULE_SECONDS = {
     "test_notebooks.py": 270, "test_fit.py": 250, "test_gradient_contract.py": 230,
     "test_hostile_fit.py": 200, "test_compiled_rounding.py": 200, "test_conversions.py": 140,
@@ -220,9 +220,10 @@ def pytest_xdist_make_scheduler(config, log):
             module = nodeid.partition("::")[0]
             return nodeid if module.endswith(_UNIT_PER_TEST) else module
 
-    # xdist reorders the units by their number of tests unless told not to, which sent the
-    # one-test units (notebooks, subprocesses) to the end of the run: keep the order above
-    config.option.loadscopereorder = False
+    # xdist then hands the units out by number of tests, most first (its loadscope default), with
+    # ties in the order above; the one-test units (notebooks, subprocesses) come last. Keeping the
+    # order above instead (config.option.loadscopereorder = False) measured slower in .ci/run on
+    # the same host (pytest 18.1 min against 16.9; one run each, the host is noisy).
     return ByModule(config, log)
 
 
