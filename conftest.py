@@ -193,17 +193,6 @@ def _slow(item) -> bool:
 # programs they trace and compile (a module's functions, jitted once, called at many points), and
 # with tests of one module spread over both workers each worker traced and compiled them again.
 # Measured on test_gradient_contract.py + test_conversions.py with 2 workers: 593 -> 437 s of CPU.
-# Collection puts the costliest modules first (seconds of one quick-tier run on a 2-core AMD EPYC
-# host; they decide only the order, never what runs; others follow in file order): the order of a
-# run without xdist, and of the units xdist's own reorder leaves tied (below).
-_MODULE_SECONDS = {
-    "test_notebooks.py": 270, "test_fit.py": 250, "test_gradient_contract.py": 230,
-    "test_hostile_fit.py": 200, "test_compiled_rounding.py": 200, "test_conversions.py": 140,
-    "test_metrics.py": 120, "test_hostile_primitives.py": 100, "test_losses.py": 90,
-    "test_interpolate.py": 80, "test_pose_grads.py": 70, "test_sampling_mean.py": 65,
-    "test_representations.py": 65, "test_hostile_pose_metrics.py": 60, "test_pose.py": 50,
-    "test_input_policy.py": 40, "test_cli.py": 35,
-}
 # Modules whose tests are work units of their own (below): each test runs a subprocess or a
 # notebook kernel of its own and shares nothing with the others, so both workers can take them.
 _UNIT_PER_TEST = ("test_notebooks.py", "test_compiled_rounding.py")
@@ -220,24 +209,14 @@ def pytest_xdist_make_scheduler(config, log):
             module = nodeid.partition("::")[0]
             return nodeid if module.endswith(_UNIT_PER_TEST) else module
 
-    # xdist then hands the units out by number of tests, most first (its loadscope default), with
-    # ties in the order above; the one-test units (notebooks, subprocesses) come last. Keeping the
-    # order above instead (config.option.loadscopereorder = False) measured slower in .ci/run on
-    # the same host (pytest 18.1 min against 16.9; one run each, the host is noisy).
+    # xdist hands the units out by number of tests, most first (its loadscope default); the
+    # one-test units (notebooks, subprocesses) come last. Handing out the costliest modules first
+    # instead (config.option.loadscopereorder = False and a table of measured seconds) measured
+    # slower in .ci/run on the same host (pytest 18.1 min against 16.9; one run each, noisy host).
     return ByModule(config, log)
 
 
-def _longest_first(items):
-    seconds = {}
-    for item in items:
-        module = item.nodeid.partition("::")[0]
-        seconds.setdefault(module, _MODULE_SECONDS.get(module.rpartition("/")[2], 0))
-    rank = {module: n for n, module in enumerate(sorted(seconds, key=lambda m: -seconds[m]))}  # stable
-    items.sort(key=lambda item: rank[item.nodeid.partition("::")[0]])  # keeps each module's own order
-
-
 def pytest_collection_modifyitems(config, items):
-    _longest_first(items)
     if FAST_COMPILE:
         elsewhere = pytest.mark.skip(reason="compiled_rounding: run by tests/test_compiled_rounding.py in a "
                                      "subprocess under the default compiler flags")
