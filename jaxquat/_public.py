@@ -1,13 +1,19 @@
-"""Public functions run as one compiled program when called on concrete arrays.
+"""Public functions run as one compiled program, eager or under a transformation.
 
 Called eagerly, a jnp function runs op by op: every op is dispatched, and compiled once per shape,
 on its own, so a first eager `slerp` cost 1.7 s and every later call tens of dispatches. Wrapped
 here, an eager call of a public function traces and compiles one program, and later calls with
 the same shapes and dtypes dispatch it once.
 
-Called on tracers — inside a user's `jit`, `vmap`, `grad` — the wrapper steps aside and the
-function's ops are traced into the caller's program as before, so transformations see exactly the
-same program with or without it (no nested call, no second compile of a transformed copy).
+The same holds under transformations, because the wrapper is `jax.jit` there too:
+
+- an eager `jax.grad` (or `jvp`, `vmap`, `hessian`) of a public function compiles its forward and
+  backward programs once each, instead of running every op of both passes on its own. Measured for
+  `jax.grad(angle_between)` on one pair (float32, 2-core host): 4.6 s -> 1.5 s on the first call
+  (67 -> 5 programs compiled) and 0.44 s -> 0.012 s on every later one; its eager `vmap` 5.8 -> 1.3 s.
+- inside a user's `jit`, the function is a nested call in the traced program, which XLA inlines
+  before it optimises, so the compiled program is the one the unwrapped function gives; its trace
+  is cached per shape, so a program calling it many times traces it once.
 
 Two kinds of argument cannot be traced: options that select code (strings, flags: `static`) and
 value checks that raise a `ValueError` on concrete input (`check`, run on the arguments as given,
@@ -21,20 +27,21 @@ import functools
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
 def _array_or_as_is(x):
     """A list (of numbers, or of arrays) becomes one array: traced, a list would be one scalar per entry."""
-    return np.asarray(x) if isinstance(x, list) else x
-
-
-def _traced(args, kwargs) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((args, kwargs)))
+    if not isinstance(x, list):
+        return x
+    if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x)):
+        return jnp.asarray(x)  # a list holding a user's tracers: stacked into the caller's program
+    return np.asarray(x)
 
 
 def public(*, static: tuple[str, ...] = (), check: Callable | None = None):
-    """Decorator: eager calls of `fn` go through `jax.jit(fn, static_argnames=static)`, after `check`."""
+    """Decorator: calls of `fn` go through `jax.jit(fn, static_argnames=static)`, after `check`."""
 
     def wrap(fn):
         jitted = jax.jit(fn, static_argnames=static)
@@ -43,8 +50,6 @@ def public(*, static: tuple[str, ...] = (), check: Callable | None = None):
         def call(*args, **kwargs):
             if check is not None:
                 check(*args, **kwargs)
-            if _traced(args, kwargs):
-                return fn(*args, **kwargs)
             args = tuple(_array_or_as_is(x) for x in args)
             kwargs = {k: _array_or_as_is(v) for k, v in kwargs.items()}
             return jitted(*args, **kwargs)

@@ -1,7 +1,8 @@
-"""Public functions compile as one program on eager calls and step aside under tracing (issue #11, item 4)."""
+"""Public functions compile as one program, eager or under a transformation (issue #11, item 4)."""
 
 import inspect
 import logging
+import re
 
 import jax
 import jax.numpy as jnp
@@ -52,12 +53,37 @@ def test_an_eager_call_compiles_one_program_and_new_values_none(call, name, data
     assert _compiled_during(lambda: call(x + 0.01)) == []  # new values, same shapes: no compile
 
 
-def test_tracing_sees_the_same_program_as_without_the_wrapper():
-    x = jnp.ones((3, 6))
-    for fn in (jq.pose.exp, jq.from_6d, jq.shortest_arc):
-        args = (x,) if fn is not jq.shortest_arc else (x[:, :3], x[:, 3:])
-        wrapped, plain = jax.make_jaxpr(fn)(*args), jax.make_jaxpr(inspect.unwrap(fn))(*args)
-        assert str(wrapped) == str(plain)
+def _optimised_hlo(fn, *args):
+    """The compiled program's text with what may differ between equal programs taken out: source
+    metadata, and instruction names (numbered by first appearance instead)."""
+    text = jax.jit(fn).lower(*args).compile().as_text()
+    text = text[text.index("\n%"):]  # from the first computation (before it: source file tables)
+    text = re.sub(r", metadata=\{[^}]*\}|stack_frame_id=\d+", "", text)
+    text = re.sub(r"\b(\w+)\.\d+:", r"\1:", text)
+    names = {}
+    return re.sub(r"%[\w.\-]+", lambda m: f"%{names.setdefault(m.group(0), len(names))}", text)
+
+
+def test_under_a_users_jit_the_compiled_program_is_the_unwrapped_functions():
+    # the wrapper is a nested jit there: XLA inlines it before optimising, so nothing changes
+    x, q = jnp.linspace(0.1, 1.0, 18).reshape(3, 6), jnp.linspace(-1.0, 1.0, 20).reshape(5, 4)
+    cases = [(jq.pose.exp, (x,)), (jq.from_6d, (x,)), (jq.shortest_arc, (x[:, :3], x[:, 3:])),
+             (jq.slerp, (q, q[::-1], 0.3)), (jq.angle_between, (q, q[::-1])), (jq.log, (q,))]
+    for fn, args in cases:
+        wrapped, plain = _optimised_hlo(fn, *args), _optimised_hlo(inspect.unwrap(fn), *args)
+        assert wrapped == plain, fn.__name__
+
+
+def test_an_eager_gradient_compiles_a_few_programs_not_one_per_op():
+    # before: jax.grad of an eager angle_between ran its ~60 ops one by one, each compiled alone
+    a, b = jnp.asarray([0.9, 0.1, -0.3, 0.2]), jnp.asarray([0.5, -0.5, 0.5, 0.4])
+    grad = jax.grad(jq.angle_between, argnums=(0, 1))
+    names = _compiled_during(lambda: grad(a, b))
+    assert 0 < len(names) <= 6 and all("angle_between" in n for n in names), names
+    a2, ab, ba = a + 0.01, jnp.stack([a, b]), jnp.stack([b, a])
+    assert _compiled_during(lambda: grad(a2, b)) == []  # new values: no compile
+    assert _compiled_during(lambda: jax.vmap(grad)(ab, ba)) != []  # a batch: new programs...
+    assert _compiled_during(lambda: jax.vmap(grad)(ba, ab)) == []  # ...compiled once
 
 
 @pytest.mark.compiled_rounding
