@@ -139,6 +139,9 @@ def compile_times(dtype, solvers):
             t0 = time.perf_counter()
             jax.block_until_ready(f(js, jt, solver=solver))
             rows.append([f"fit.{kind}", solver, f"{time.perf_counter() - t0:.2f}"])
+    t0 = time.perf_counter()  # the closed form's IRLS rounds (a lax.scan: one copy of the solve)
+    jax.block_until_ready(jq.fit.pose(js, jt, loss="huber"))
+    rows.append(["fit.pose(loss=\"huber\")", "closed", f"{time.perf_counter() - t0:.2f}"])
     for solver in ("closed", "levenberg-marquardt"):
         loss = lambda t, solver=solver: jnp.sum(jq.fit.pose(js, t, solver=solver).quaternion[..., 1])  # noqa: E731
         t0 = time.perf_counter()
