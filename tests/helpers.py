@@ -11,6 +11,17 @@ from scipy.spatial.transform import Rotation
 from jaxquat._safe import series_threshold
 
 # Absolute tolerances for values, keyed by dtype (lax_numpy_test.py style).
+# The suite's compile-speed XLA flags (their values are set in conftest.py): the notebook kernels
+# take them from the environment conftest.py made, the compiled_rounding subprocesses strip them.
+COMPILE_SPEED_FLAGS = ("xla_backend_optimization_level", "xla_llvm_disable_expensive_passes",
+                       "xla_cpu_use_fusion_emitters")
+
+
+def compile_speed_flags(xla_flags: str) -> list[str]:
+    """The compile-speed flags among `xla_flags` (an XLA_FLAGS string), in their order."""
+    return [f for f in xla_flags.split() if f.lstrip("-").partition("=")[0] in COMPILE_SPEED_FLAGS]
+
+
 TOL = {np.dtype("float32"): 2e-6, np.dtype("float64"): 1e-14}
 
 

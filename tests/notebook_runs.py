@@ -26,11 +26,11 @@ import nbformat
 from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError
 
+from helpers import compile_speed_flags
+
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
-_FAST_COMPILE = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-                 " --xla_cpu_use_fusion_emitters=false")  # conftest.py's
 # Metadata key of an error that no cell holds as its output (a timeout, a dead kernel).
 _FAILURE = "jaxquat_execution_failure"
 
@@ -70,11 +70,12 @@ def _execute(path: Path) -> nbformat.NotebookNode:
         # The kernel is started as `python`: make that this interpreter (the test environment).
         "PATH": os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""),
         "MPLBACKEND": "module://matplotlib_inline.backend_inline",
-        # The suite's fast-compile flags (conftest.py) and nothing else a test may have put in
-        # XLA_FLAGS (a device count): they change how XLA:CPU optimises, not which code the
-        # notebook runs, and took the six notebooks from ~200 s to ~150 s on 2 cores. (A
-        # reader's kernel has XLA's defaults, as `python docs/make_figures.py` does.)
-        "XLA_FLAGS": _FAST_COMPILE,
+        # The suite's compile-speed flags as conftest.py set them (none under
+        # JAXQUAT_DEFAULT_COMPILER=1) and nothing else a test may have put in XLA_FLAGS (a device
+        # count): they change how XLA:CPU optimises, not which code the notebook runs, and took
+        # the six notebooks from ~200 s to ~150 s on 2 cores. (A reader's kernel has XLA's
+        # defaults, as `python docs/make_figures.py` does.)
+        "XLA_FLAGS": " ".join(compile_speed_flags(os.environ.get("XLA_FLAGS", ""))),
     }
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)

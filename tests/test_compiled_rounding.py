@@ -15,6 +15,8 @@ import sys
 
 import pytest
 
+from helpers import compile_speed_flags
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
@@ -41,8 +43,8 @@ def test_every_module_with_marked_tests_is_run_here(request):
 def test_exact_results_under_the_default_compiler(request, group):
     env = dict(os.environ, JAXQUAT_DEFAULT_COMPILER="1")
     env.pop("PYTEST_XDIST_WORKER", None)  # a run of its own (conftest.py: its compilation cache is reused)
-    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
-                                if not any(k in f for k in ("optimization_level", "expensive_passes", "fusion_emitters")))
+    speed = compile_speed_flags(env.get("XLA_FLAGS", ""))
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split() if f not in speed)
     args = [sys.executable, "-m", "pytest", "-q", "-p", "no:xdist", "-m", "compiled_rounding", "-o", "addopts=",
             "-p", "no:cacheprovider", *(f"tests/{m}" for m in GROUPS[group])]
     if request.config.getoption("--all"):
