@@ -13,7 +13,17 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import _components as C
 from ._public import public
-from ._safe import abs0, atan2_nonneg, atan_ratio_series, rescale, rescale_split, series_threshold, sin_cos, sqrt0
+from ._safe import (
+    abs0,
+    atan2_nonneg,
+    atan_ratio_series,
+    rescale,
+    rescale_split,
+    series_threshold,
+    sin_cos,
+    sqrt0,
+    written_out,
+)
 from ._shapes import as_floats, float_dtype, prepare, quats
 
 Quat = Float[Array, "*batch 4"]
@@ -309,7 +319,7 @@ def angle_squared(q: ArrayLike) -> Scalar:
     """
     q = quats("angle_squared", q=q)
     w, x, y, z, _ = rescale(*C.unstack(q))
-    return 4.0 * _half_angle_sq(w, C.sumsq(x, y, z))
+    return 4.0 * _half_angle_sq(*written_out(w, C.sumsq(x, y, z)))
 
 
 @public()
@@ -327,7 +337,7 @@ def angle(q: ArrayLike) -> Scalar:
     """
     q = quats("angle", q=q)
     w, x, y, z, _ = rescale(*C.unstack(q))
-    return 2.0 * _half_angle(w, C.sumsq(x, y, z))
+    return 2.0 * _half_angle(*written_out(w, C.sumsq(x, y, z)))  # read once by the kernel's stages
 
 
 @public()
@@ -354,8 +364,7 @@ def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
 
 @jax.custom_jvp
 def _angle_between(a, b):
-    w, v = _relative(a, b)
-    return 2.0 * _half_angle(w, C.sumsq(*v))
+    return 2.0 * _half_angle(*_relative_w_n2(a, b))
 
 
 @_angle_between.defjvp
@@ -403,6 +412,17 @@ def _relative(a, b):
     return _relative_parts(a, b)[4:]
 
 
+def _relative_w_n2(a, b):
+    """`(w, ‖vec‖²)` of `b a*` (`_relative`), each written out once for the angle kernel.
+
+    (`_safe.written_out`): the kernel's stages (series test, square root, atan polynomial,
+    selects) then read two per-row values instead of re-reading both inputs and recomputing
+    `b a*` in each of its ~7 loops.
+    """
+    w, v = _relative(a, b)
+    return written_out(w, C.sumsq(*v))
+
+
 @public()
 def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
     """Squared geodesic distance `angle_between(a, b)²`, smooth (exact Hessian) at `a == b`.
@@ -417,8 +437,7 @@ def angle_between_squared(a: ArrayLike, b: ArrayLike) -> Scalar:
         0.25
     """
     a, b = quats("angle_between_squared", a=a, b=b)
-    w, v = _relative(a, b)
-    return 4.0 * _half_angle_sq(w, C.sumsq(*v))
+    return 4.0 * _half_angle_sq(*_relative_w_n2(a, b))
 
 
 @public()
@@ -464,7 +483,7 @@ def to_axis_angle(q: ArrayLike) -> tuple[Vec3, Scalar]:
     """
     q = quats("to_axis_angle", q=q)
     w, x, y, z, _ = rescale(*C.unstack(q))
-    n2 = C.sumsq(x, y, z)
+    w, n2 = written_out(w, C.sumsq(x, y, z))  # read once by the angle's stages and the axis
     sign = jnp.where(w < 0, -1.0, 1.0).astype(q.dtype) + 0.0 * w  # a NaN w leaves the sign unknown: NaN
     has_axis = n2 != 0  # not `n2 > 0`: NaN must reach the axis
     inv_n = 1.0 / jnp.sqrt(jnp.where(has_axis, n2, jnp.ones_like(n2)))

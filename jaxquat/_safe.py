@@ -448,6 +448,19 @@ def half_angle_ratio(n2, aw):
     return (2.0 * atan_ratio_unit(n2_ * inv * inv) / den).astype(n2.dtype)
 
 
+def written_out(*values):
+    """The values unchanged, each divided by exactly 1 (NaN stays NaN): a boundary for XLA:CPU.
+
+    Its fusion pass copies a cheap value into every loop that reads it, so a per-row value
+    computed from a kernel's inputs (`w` and `‖v‖²` of `b a*`, say) is recomputed, re-reading the
+    inputs, in each stage of a kernel that has several (each square root or divide with several
+    users ends one). A divide is not copied: the value is written out once and the stages read
+    it. `optimization_barrier` does not do this (it is removed before fusion on CPU). The divisor
+    is `NaN` where the value is NaN, so no constant folding can remove it.
+    """
+    return tuple(v / jnp.where(jnp.isnan(v), jnp.nan, 1.0).astype(v.dtype) for v in values)
+
+
 @jax.custom_jvp
 def rsqrt(x):
     """`1/sqrt(x)` whose derivative `−r³/2` is multiply-only (JAX's rule divides by x)."""
