@@ -23,7 +23,7 @@ from .._matrix import from_matrix as _quat_from_matrix
 from .._matrix import to_matrix as _quat_to_matrix
 from .._public import public
 from .._random import random as _random_quat
-from .._safe import rescale, rescale_split
+from .._safe import rescale
 from .._shapes import as_floats, float_dtype, prepare
 
 Pose = Float[Array, "*batch 7"]
@@ -53,12 +53,10 @@ def rotation_offset(q, p):
 
     Exactly zero when the vector part `u` of `q` is exactly zero, whatever the compiler fuses.
     `q` is rescaled by a power of two first (`_safe.rescale`): `‖q‖²` overflows float32 above
-    1.8e19, which left points unrotated. The norm reads `rescale_split`'s second copy, so that
-    XLA:CPU keeps the kernel one loop (with one copy it wrote the four scaled components out:
-    `pose.apply` and `compose` ran five passes over the batch instead of one).
+    1.8e19, which left points unrotated.
     """
-    (w, *u), for_norm, _, _ = rescale_split(*q)
-    k = 2.0 / C.sumsq(*for_norm)
+    w, *u, _ = rescale(*q)
+    k = 2.0 / C.sumsq(w, *u)
     s = tuple(k * c for c in C.cross(u, p))
     us = C.cross(u, s)
     return tuple(w * si + ci for si, ci in zip(s, us))
