@@ -77,13 +77,9 @@ def _log_parts(q):
     raw = C.unstack(q)
     w, *v, _ = rescale(*raw)  # `v 2^-k`, recomputed from the raw components in each output column
     k = _log_factor(q)  # `atan2(n, w)/n` on the rescaled components; NaN for the zero quaternion
-    pi_x = _negative_axis_angle(w, v)
+    on_negative_axis = (C.sumsq(*v) == 0) & (w < 0)
+    pi_x = jnp.where(on_negative_axis, jnp.pi, 0.0).astype(q.dtype)
     return log_norm(q), (k * v[0] + pi_x, k * v[1], k * v[2])
-
-
-def _negative_axis_angle(w, v):
-    """π on the negative real axis (`v = 0`, `w < 0`: log's branch `[ln r, π, 0, 0]`), else 0."""
-    return jnp.where((C.sumsq(*v) == 0) & (w < 0), jnp.pi, 0.0).astype(w.dtype)
 
 
 @homogeneous_factor
@@ -122,14 +118,8 @@ def power(q: ArrayLike, t: ArrayLike) -> Quat:
         0.6
     """
     q, t = prepare("power", q=(q, 4), t=(t, ()))
-    # exp of `t log q` from log's per-row parts, without writing `log q` out and reading it back:
-    # vec(t log q) = t k v + [t π, 0, 0] on the negative real axis (`_log_parts`), so its squared
-    # norm is t² (k² ‖v‖² + π_x²) from the per-row factor k and the raw components (k = 0 where
-    # π_x ≠ 0). Squaring the three products `t k vᵢ` instead wrote each of them out (XLA:CPU
-    # materialised them for the norm and the output: four more passes over the batch).
-    w, *v, _ = rescale(*C.unstack(q))
-    k, pi_x = _log_factor(q), _negative_axis_angle(w, v)
-    tk = t * k
-    s = t * t * (k * k * C.sumsq(*v) + pi_x * pi_x)
-    cos, sinc = scaled_sinc_cos(True, True, s, t * log_norm(q))  # e^{ta} cos‖t v‖, e^{ta} sinc‖t v‖
-    return C.stack(cos, sinc * (tk * v[0] + t * pi_x), sinc * (tk * v[1]), sinc * (tk * v[2]))
+    # exp of `t log q` from log's per-row parts, without writing `log q` out and reading it back
+    a, v = _log_parts(q)
+    v = tuple(t * c for c in v)
+    cos, sinc = scaled_sinc_cos(True, True, C.sumsq(*v), t * a)  # e^{ta} cos‖t v‖, e^{ta} sinc‖t v‖
+    return C.stack(cos, *(sinc * c for c in v))
