@@ -11,7 +11,7 @@ from jaxtyping import ArrayLike
 from . import _components as C
 from ._algebra import Quat, Vec3
 from ._public import public
-from ._safe import atan2_nonneg, rescale, sin_cos, sqrt0
+from ._safe import atan2_nonneg, rescale, sin_cos, sqrt0, written_out
 from ._shapes import prepare, quats
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
@@ -123,7 +123,10 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     if symmetric:
         a, b, c, d = w, v[i], v[j], v[k] * sign
     else:
-        a, b, c, d = w - v[j], v[i] + v[k] * sign, v[j] + w, v[k] * sign - v[i]
+        # sums read by ~10 stages of the kernel, and by its derivative: written out once
+        # (`written_out`; the gradient ran 3x faster, the forward level). Symmetric sequences read
+        # raw components, which are no cheaper written out.
+        a, b, c, d = written_out(w - v[j], v[i] + v[k] * sign, v[j] + w, v[k] * sign - v[i])
     # only the squares need the power-of-two rescale (the atan2s are scale-invariant): `cd`, `ab`
     # are 2^-k times the true norms, consistently in `second` and in the lock tests below
     sa, sb, sc, sd, _ = rescale(a, b, c, d)
