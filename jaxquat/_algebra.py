@@ -380,7 +380,7 @@ def _angle_between_jvp(primals, tangents):
     """
     (a, b), (da, db) = primals, tangents
     ca, ua, cb, ub, w, v = _relative_parts(a, b)
-    n2 = C.sumsq(*v)
+    w, n2 = written_out(w, C.sumsq(*v))
     has_v = n2 != 0
     n = jnp.sqrt(jnp.where(has_v, n2, jnp.ones_like(n2)))
     vh = tuple(jnp.where(has_v, c / n, jnp.zeros_like(c)) for c in v)
