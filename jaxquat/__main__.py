@@ -2,7 +2,7 @@
 
     python -m jaxquat                       # demo: fit a known similarity on built-in TUM data
     python -m jaxquat slerp                 # demo: slerp path and its gradient at ω = 0
-    python -m jaxquat align EST GT [--scale] [--format tum|csv] [--max-diff S] [--offset S]
+    python -m jaxquat align EST GT [--scale] [--format tum|csv] [--max-diff S] [--offset S] [--association tum|evo]
     python -m jaxquat ape EST GT [--align [--scale]] [--relation R] [--format tum|csv|kitti] [--plot PNG] [--save JSON]
     python -m jaxquat rpe EST GT [--delta N] (the same options)
 """
@@ -28,6 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     al.add_argument("--format", choices=["tum", "csv"], default="tum", help="timestamp tx ty tz qx qy qz qw")
     al.add_argument("--max-diff", type=float, default=0.01, help="max timestamp difference, s (default 0.01)")
     al.add_argument("--offset", type=float, default=0.0, help="time offset added to GT stamps, s")
+    al.add_argument("--association", choices=["tum", "evo"], default="tum",
+                    help="tum: one to one, closest pairs first (default); evo: evo's nearest-stamp rule")
     _cli_metrics.add_parsers(sub)  # ape, rpe
     args = parser.parse_args(argv)
     from . import _cli, _demo
@@ -36,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("ape", "rpe"):
             _cli_metrics.run(args)
         elif args.command == "align":
-            _cli.align(args.est, args.gt, scale=args.scale, fmt=args.format, max_diff=args.max_diff, offset=args.offset)
+            _cli.align(args.est, args.gt, scale=args.scale, fmt=args.format, max_diff=args.max_diff, offset=args.offset,
+                       association=args.association)
         elif args.command == "slerp":
             _demo.slerp_demo()
         else:

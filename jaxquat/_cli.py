@@ -37,14 +37,16 @@ def _describe(result, print_):
 
 
 @_in_float64
-def align(est_path, gt_path, *, scale=False, fmt="tum", max_diff=0.01, offset=0.0, print_=print):
+def align(
+    est_path, gt_path, *, scale=False, fmt="tum", max_diff=0.01, offset=0.0, association="tum", print_=print
+):
     """Associate two trajectories by timestamp, fit est -> gt, print the transform and the RMSE."""
     import jaxquat as jq
 
     check_association(max_diff, offset)  # before reading: a bad option is reported at once
     t_est, p_est, _ = read_trajectory(est_path, fmt)
     t_gt, p_gt, _ = read_trajectory(gt_path, fmt)
-    i, j = associate(t_est, t_gt, max_diff, offset)
+    i, j = associate(t_est, t_gt, max_diff, offset, association)
     if len(i) < 3:
         raise ValueError(f"only {len(i)} poses matched within {max_diff} s: check --max-diff and --offset")
     src, tgt = p_est[i], p_gt[j]

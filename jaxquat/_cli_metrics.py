@@ -75,6 +75,13 @@ def add_parsers(sub) -> None:
             "--offset", type=float, default=0.0, help="time offset added to GT stamps, s"
         )
         p.add_argument(
+            "--association",
+            choices=["tum", "evo"],
+            default="tum",
+            help="tum: one to one, closest pairs first (TUM's associate.py, default); "
+            "evo: each stamp of the shorter file to its nearest (evo's rule)",
+        )
+        p.add_argument(
             "--plot",
             metavar="PNG",
             help="write a plot: top view coloured by error, error over time",
@@ -201,7 +208,7 @@ def _load_pair(args, print_):
     else:
         t_est, p_est, q_est = read_trajectory(args.est, args.format)
         t, p_gt, q_gt = read_trajectory(args.gt, args.format)
-        i, j = associate(t_est, t, args.max_diff, args.offset)
+        i, j = associate(t_est, t, args.max_diff, args.offset, args.association)
         if len(i) < 2:
             raise ValueError(
                 f"only {len(i)} poses matched within {args.max_diff} s: "

@@ -43,7 +43,9 @@ def read_kitti(path):
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]
     _check_text(path, data)
-    lines = data.decode("utf-8").splitlines()
+    # "\n" only, as the TUM reader: `splitlines` also ends lines at form feeds, \x1c-\x1e, \x85 and
+    # U+2028/2029, which split a comment into a bogus line and shifted every later line number
+    lines = data.decode("utf-8").split("\n")
     rows = []
     for number, line in enumerate(lines, start=1):
         text = line.split("#", 1)[0].strip()

@@ -184,27 +184,101 @@ def check_association(max_diff, offset) -> None:
         raise ValueError(f"offset (--offset) must be a finite number of seconds, got {offset!r}")
 
 
-def associate(first, second, max_diff: float = 0.01, offset: float = 0.0):
+def associate(first, second, max_diff: float = 0.01, offset: float = 0.0, rule: str = "tum"):
     """Index pairs `(i, j)` matching stamps `first[i]` and `second[j] + offset` within `max_diff`.
 
-    Each stamp is used once; closer pairs win (the rule of the TUM tools and evo). Both inputs
-    are sorted stamps. An empty side gives no pairs. `max_diff` must be ≥ 0 (`inf`: any
-    distance) and `offset` finite; NaN in either is a `ValueError`.
+    `rule="tum"` (default), one to one: the rule of the TUM RGB-D benchmark's `associate.py`.
+    Every pair within `max_diff` is a candidate; candidates are taken closest first (ties: lower
+    `i`, then lower `j`) and a pair whose stamp is already used is skipped, so a stamp whose
+    nearest partner went to a closer stamp takes its next-nearest free one. (`associate.py`
+    keeps pairs strictly closer than `max_diff`; here `≤`, as evo.) Returned sorted by `i`.
+
+    `rule="evo"`: the rule of evo's `associate_trajectories`. Each stamp of the shorter side
+    (`first` on a tie, evo's second trajectory) is matched to its nearest stamp on the other side
+    if that is within `max_diff`; a stamp of the longer side may be matched twice. Returned in
+    the order of the shorter side.
+
+    The rules agree whenever no stamp is the nearest of two stamps of the other side within
+    `max_diff`. Both inputs are strictly increasing stamps (ties between equal stamps are broken
+    by position). An empty side gives no pairs. `max_diff` must be ≥ 0 (`inf`: any distance)
+    and `offset` finite; NaN in either is a `ValueError`. The TUM rule costs one vectorised pass
+    when no stamp is the nearest of two; otherwise a heap over the merged stamps,
+    `O((N + M) log(N + M))`.
+
+    Examples:
+        >>> import jaxquat as jq
+        >>> jq.io.associate([0.0, 0.004], [0.001, 0.0095])  # 0.004 loses 0.001, takes 0.0095
+        (array([0, 1]), array([0, 1]))
+        >>> jq.io.associate([0.0, 0.004], [0.001, 0.0095], rule="evo")  # 0.001 is used twice
+        (array([0, 1]), array([0, 0]))
     """
+    if rule not in ("tum", "evo"):
+        raise ValueError(f"jaxquat.io.associate: `rule` must be 'tum' or 'evo', got {rule!r}")
     check_association(max_diff, offset)
     first, second = np.asarray(first, float), np.asarray(second, float) + offset
     none = np.zeros(0, int)
     if len(first) == 0 or len(second) == 0:
         return none, none.copy()
-    # the nearest `second` stamp of each `first` stamp: its right neighbour or the one before
+    if rule == "evo":
+        if len(second) < len(first):
+            j, i = _nearest_within(second, first, max_diff)
+            return i, j
+        return _nearest_within(first, second, max_diff)
+    i, j = _nearest_within(first, second, max_diff)
+    if len(np.unique(j)) == len(j):
+        # no stamp is the nearest of two: the closest-first greedy takes exactly these pairs
+        return i, j
+    return _closest_first(first, second, max_diff)
+
+
+def _nearest_within(first, second, max_diff):
+    """`(i, j)`: each `first[i]` and its nearest `second[j]` (the lower `j` on a tie), if within."""
     j = np.clip(np.searchsorted(second, first), 1, max(len(second) - 1, 1))
     j = np.minimum(j, len(second) - 1)
     left = np.maximum(j - 1, 0)
     j = np.where(np.abs(second[left] - first) <= np.abs(second[j] - first), left, j)
-    diff = np.abs(second[j] - first)
-    # greedy by distance, each `second` stamp used once: for each j, the closest i (first in a tie)
-    order = np.argsort(diff, kind="stable")
-    order = order[diff[order] <= max_diff]
-    _, winner = np.unique(j[order], return_index=True)
-    i = np.sort(order[winner])
+    i = np.flatnonzero(np.abs(second[j] - first) <= max_diff)
     return i, j[i]
+
+
+def _closest_first(first, second, max_diff):
+    """The TUM rule by a heap: the closest free pair is always adjacent in the merged order of
+    the free stamps (a stamp between them would be closer to one of them), so only adjacent
+    pairs of different sides are candidates, and removing a matched pair makes one new one."""
+    import heapq
+
+    n = len(first)
+    values = np.concatenate([first, second])
+    order = np.argsort(values, kind="stable").tolist()
+    values = values.tolist()
+    size = len(order)
+    prev, nxt = list(range(-1, size - 1)), list(range(1, size + 1))
+    free = [True] * size
+
+    def candidate(a, b):  # positions a < b in the merged order
+        ka, kb = order[a], order[b]
+        if (ka < n) == (kb < n):
+            return None
+        i, j = (ka, kb - n) if ka < n else (kb, ka - n)
+        d = abs(values[ka] - values[kb])
+        return (d, i, j, a, b) if d <= max_diff else None
+
+    heap = [c for c in (candidate(a, a + 1) for a in range(size - 1)) if c is not None]
+    heapq.heapify(heap)
+    pairs = []
+    while heap:
+        _, i, j, a, b = heapq.heappop(heap)
+        if not (free[a] and free[b] and nxt[a] == b):
+            continue
+        pairs.append((i, j))
+        free[a] = free[b] = False
+        left, right = prev[a], nxt[b]
+        if left >= 0:
+            nxt[left] = right
+        if right < size:
+            prev[right] = left
+        if left >= 0 and right < size and (c := candidate(left, right)) is not None:
+            heapq.heappush(heap, c)
+    pairs.sort()
+    i, j = (np.array(x, int) for x in zip(*pairs)) if pairs else (np.zeros(0, int), np.zeros(0, int))
+    return i, j

@@ -133,6 +133,42 @@ def test_rpe_on_kitti_files_matches_evo_and_plots(files, tmp_path, capsys):
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
 
 
+def test_association_rules_match_tum_and_evo_when_stamps_compete(tmp_path, capsys):
+    """An estimate at twice the reference's rate over part of it: two estimate stamps compete for
+    each reference stamp. `--association evo` is evo's own APE (its `associate_trajectories`
+    matches each stamp of the shorter file to its nearest, so reference poses repeat); the
+    default TUM rule is one to one (the later copy has no other partner within 0.02 s)."""
+    from evo.core import sync
+
+    stamps, ref = tum_reference(step=3)
+    half = len(stamps) * 2 // 5
+    est = perturbed(ref[:half])
+    write_tum(tmp_path / "gt.txt", stamps, ref)
+    dense_t = np.ravel(np.column_stack([stamps[:half] - 0.003, stamps[:half] + 0.004]))
+    write_tum(tmp_path / "est.txt", dense_t, np.repeat(est, 2, axis=0))
+    expected = {"evo": 2 * half, "tum": half}
+    for rule in ("evo", "tum"):
+        args = ["ape", str(tmp_path / "est.txt"), str(tmp_path / "gt.txt"), "--max-diff", "0.02"]
+        code = main([*args, "--association", rule, "--no-cache"])
+        printed = capsys.readouterr().out
+        assert code == 0, printed
+        assert f"matched {expected[rule]} of {2 * half} poses" in printed
+        i, j = jq.io.associate(dense_t, stamps, 0.02, rule=rule)
+        assert len(i) == expected[rule] and np.all(np.abs(dense_t[i] - stamps[j]) <= 0.02)
+        if rule == "evo":
+            traj_ref = file_interface.read_tum_trajectory_file(str(tmp_path / "gt.txt"))
+            traj_est = file_interface.read_tum_trajectory_file(str(tmp_path / "est.txt"))
+            traj_ref, traj_est = sync.associate_trajectories(traj_ref, traj_est, max_diff=0.02)
+            metric = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+            metric.process_data((traj_ref, traj_est))
+            theirs = metric.get_all_statistics()
+            assert traj_ref.num_poses == 2 * half
+            for k, v in _table(printed).items():
+                assert abs(v - theirs[k]) <= 5e-7, k
+        else:
+            assert len(set(j.tolist())) == len(j)
+
+
 def test_csv_format_and_plain_ape(files, capsys):
     folder, est, ref = files
     assert (

@@ -85,6 +85,21 @@ def test_hostile_kitti_files_report_file_line_and_reason(tmp_path, capsys, name)
     assert re.search(message, err) and str(path) in err and len(err) < 300
 
 
+@pytest.mark.parametrize("separator", ["\x0c", "\x0b", "\x1c", "\x1e", "\x85", "\u2028", "\u2029"])
+def test_kitti_lines_end_at_newlines_only(tmp_path, separator):
+    # Regression: `str.splitlines` also ended lines at these characters, so a comment holding one
+    # became a bogus line (a valid file was rejected) and later line numbers were off by one.
+    path = tmp_path / "k.txt"
+    rows = KITTI.splitlines()
+    rows[1] += f" # page{separator}break"
+    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    index, positions, _ = read_kitti(path)
+    np.testing.assert_array_equal(positions[:, 0], np.arange(4.0))
+    path.write_text(f"# end{separator}\n" + "\n".join(rows) + "\n1 0 0 x 0 1 0 0 0 0 1 0\n", encoding="utf-8")
+    with pytest.raises(TrajectoryFileError, match=r"k\.txt:6: not a number: 'x'"):
+        read_kitti(path)
+
+
 @pytest.mark.parametrize("option", [["--max-diff", "nan"], ["--max-diff", "-1"], ["--offset", "nan"]])
 def test_bad_matching_options_are_rejected_for_kitti_too(tmp_path, capsys, option):
     # Regression: KITTI pairs by index and never looked at --max-diff, so `--max-diff nan` passed.
@@ -123,27 +138,68 @@ def test_bad_matching_options_are_rejected(tmp_path, capsys, option):
     assert re.search(r"(max_diff|offset) \(--(max-diff|offset)\) must be", capsys.readouterr().err)
 
 
-def test_associate_edge_cases_against_a_brute_force_oracle():
-    # Regression: an empty side raised (np.clip with bounds (1, -1)).
+def _tum_associate(first, second, max_diff, offset):
+    """The TUM benchmark's `associate.py`, literally (with `<=` for its `<`, as jaxquat and evo)."""
+    candidates = sorted(
+        (abs(a - (b + offset)), i, j)
+        for i, a in enumerate(first) for j, b in enumerate(second) if abs(a - (b + offset)) <= max_diff
+    )
+    pairs, used_i, used_j = [], set(), set()
+    for _, i, j in candidates:
+        if i not in used_i and j not in used_j:
+            used_i.add(i), used_j.add(j), pairs.append((i, j))
+    return sorted(pairs)
+
+
+def _evo_associate(first, second, max_diff, offset):
+    """evo's `associate_trajectories` (traj_1 = second, traj_2 = first, `offset_2` on first):
+    the shorter side's stamps to their nearest (np.argmin) on the longer side, within max_diff."""
+    first, second = np.asarray(first, float), np.asarray(second, float) + offset
+    if len(first) <= len(second):
+        short, long_, swap = first, second, False
+    else:
+        short, long_, swap = second, first, True
+    pairs = []
+    for k, stamp in enumerate(short):
+        diffs = np.abs(long_ - stamp)
+        m = int(np.argmin(diffs))
+        if diffs[m] <= max_diff:
+            pairs.append((m, k) if swap else (k, m))
+    return pairs
+
+
+@pytest.mark.parametrize("rule", ["tum", "evo"])
+def test_associate_edge_cases_against_the_reference_algorithms(rule):
+    # Regression: an empty side raised (np.clip with bounds (1, -1)). And the rule was neither
+    # TUM's nor evo's (a stamp whose nearest partner was taken stayed unmatched).
     none = np.zeros(0)
     for a, b in [(none, np.arange(3.0)), (np.arange(3.0), none), (none, none)]:
-        i, j = associate(a, b)
+        i, j = associate(a, b, rule=rule)
         assert i.shape == j.shape == (0,) and i.dtype.kind == "i"
+    oracle = _tum_associate if rule == "tum" else _evo_associate
+    assert list(zip(*associate([0.0, 0.004], [0.001, 0.0095], rule=rule))) == oracle(
+        [0.0, 0.004], [0.001, 0.0095], 0.01, 0.0
+    )
     rng = np.random.default_rng(0)
-    for trial in range(30):
-        first = np.sort(rng.uniform(0, 1, rng.integers(1, 12)))
-        second = np.sort(rng.uniform(0, 1, rng.integers(1, 12)))
-        i, j = associate(first, second, max_diff=0.05)
-        # oracle: the greedy rule written plainly, nearest `second` per `first`, closest pairs first
-        near = [int(np.argmin(np.abs(second - f))) for f in first]
-        pairs, used = [], set()
-        for k in sorted(range(len(first)), key=lambda k: (abs(second[near[k]] - first[k]), k)):
-            if abs(second[near[k]] - first[k]) <= 0.05 and near[k] not in used:
-                used.add(near[k])
-                pairs.append((k, near[k]))
-        assert sorted(pairs) == list(zip(i.tolist(), j.tolist())), trial
+    for trial in range(120):
+        # dense against sparse (many stamps share a nearest partner), equal rates, and stamps on
+        # a grid of halves (exact distance ties); the offset shifts `second`
+        n, m = rng.integers(1, 14, size=2)
+        if trial % 3 == 2:
+            first = np.sort(rng.choice(np.arange(40) / 2, n, replace=False))
+            second = np.sort(rng.choice(np.arange(40) / 2, m, replace=False))
+            max_diff, offset = rng.choice([0.5, 1.0, 2.0, np.inf]), rng.choice([0.0, 0.5])
+        else:
+            first, second = (np.sort(rng.uniform(0, 1, k)) for k in (n, m))
+            max_diff, offset = rng.choice([0.02, 0.05, 0.2, np.inf]), rng.uniform(-0.05, 0.05)
+        i, j = associate(first, second, max_diff=max_diff, offset=offset, rule=rule)
+        assert list(zip(i.tolist(), j.tolist())) == oracle(first, second, max_diff, offset), trial
+        if rule == "tum":
+            assert len(set(i.tolist())) == len(i) and len(set(j.tolist())) == len(j)
     with pytest.raises(ValueError, match="max_diff"):
-        associate(first, second, max_diff=float("nan"))
+        associate(first, second, max_diff=float("nan"), rule=rule)
+    with pytest.raises(ValueError, match="jaxquat.io.associate: `rule`"):
+        associate(first, second, rule="nearest")
 
 
 def test_a_million_line_file_reads_near_loadtxt_speed(tmp_path):
