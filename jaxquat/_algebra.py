@@ -48,9 +48,19 @@ def identity(shape: int | tuple[int, ...] = (), dtype=None) -> Quat:
     return jnp.broadcast_to(one, batch_tuple(shape) + (4,))
 
 
-def batch_tuple(shape) -> tuple[int, ...]:
-    """A batch shape as a tuple: an int `n` is `(n,)`, as NumPy's `zeros(n)` reads it."""
-    return (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
+def batch_tuple(shape, name: str = "identity") -> tuple[int, ...]:
+    """A batch shape as a tuple: an int `n` is `(n,)`, as NumPy's `zeros(n)` reads it.
+
+    Raises:
+        ValueError: naming `jaxquat.<name>`, for a negative or non-integer size.
+    """
+    try:
+        out = (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
+    except TypeError:
+        out = (shape,)  # a float or another scalar: reported below
+    if not all(isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 0 for n in out):
+        raise ValueError(f"jaxquat.{name}: `shape` must be a non-negative int or a tuple of them, got {shape!r}")
+    return tuple(int(n) for n in out)
 
 
 @public()

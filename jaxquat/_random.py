@@ -29,7 +29,7 @@ def random(key: jax.Array, shape: int | tuple[int, ...] = (), dtype=None) -> Qua
         (1000, 4) True
     """
     dtype = float_dtype(0.0) if dtype is None else jnp.dtype(dtype)
-    g = jax.random.normal(key, batch_tuple(shape) + (4,), dtype=dtype)
+    g = jax.random.normal(key, batch_tuple(shape, "random") + (4,), dtype=dtype)
     n = jnp.sqrt(jnp.sum(g * g, axis=-1, keepdims=True))
     q = g / jnp.maximum(n, jnp.finfo(dtype).tiny)
     return jnp.where(q[..., :1] < 0, -q, q)

@@ -222,6 +222,23 @@ def test_iterative_solver_on_hostile_batch_and_zero_points(x64, solver):
     assert bool(empty.degenerate) and _finite(empty.quaternion)
 
 
+@pytest.mark.parametrize("solver", ITERATIVE)
+def test_nan_data_with_an_init_is_nan_not_the_init(solver):
+    # Regression: from a finite `init`, every iterative solver stopped at once on NaN data and
+    # returned the (normalised) init: a finite wrong rotation. One batch: clean, a NaN point, a
+    # NaN target, a NaN weight, and a NaN point padded with zero weight (ignored).
+    src, tgt, w = (np.stack([x] * 5) for x in (SRC, TGT, np.ones(len(SRC))))
+    src[1, 3, 1] = tgt[2, 3, 1] = w[3, 3] = np.nan
+    src[4, 3, 1], w[4, 3] = np.nan, 0.0
+    init = jnp.asarray([0.6, 0.6, -0.4, -0.05])
+    res = jax.jit(lambda a, b, v: jq.fit.pose(a, b, v, solver=solver, init=init))(src, tgt, w)
+    q, converged = np.asarray(res.quaternion), np.asarray(res.converged)
+    assert np.all(np.isnan(q[1:4])) and not np.any(converged[1:4])
+    assert np.all(np.isnan(np.asarray(res.translation)[1:4]))
+    for k in (0, 4):  # the clean fit and the padded one agree with the closed form
+        assert converged[k] and float(jq.angle_between(q[k], Q_TRUE)) < 0.05
+
+
 def test_zero_points_and_covariance():
     # Regressions: fit.rotation on (0, 3) points raised IndexError; covariance=True raised
     # ZeroDivisionError.

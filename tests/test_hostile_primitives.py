@@ -303,6 +303,14 @@ def test_identity_and_random_accept_an_int_shape():
     q = jq.random(jax.random.key(0), 5)
     assert q.shape == (5, 4)
     assert_close(jq.norm(q), np.ones(5), 1e-6)
+    assert jq.identity(0).shape == (0, 4) and jq.pose.identity((2, 0)).shape == (2, 0, 7)
+    # a negative or non-integer size names the function (it was JAX's own TypeError)
+    for fn, call in [("identity", lambda s: jq.identity(s)), ("random", lambda s: jq.random(jax.random.key(0), s)),
+                     ("pose.identity", lambda s: jq.pose.identity(s)),
+                     ("pose.random", lambda s: jq.pose.random(jax.random.key(0), s))]:
+        for bad in (-1, (3, -1), 2.5):
+            with pytest.raises(ValueError, match=rf"^jaxquat\.{fn}: `shape` must be a non-negative int"):
+                call(bad)
 
 
 def test_from_matrix_normalize_as_scipy(dtype):

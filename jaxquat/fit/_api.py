@@ -138,7 +138,12 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
                                            loss=loss, loss_scale=loss_scale, rounds=irls_steps)
         steps = jnp.full_like(q[..., 0], irls_steps, jnp.int32)
     converged = jnp.ones_like(q[..., 0], bool)
+    poisoned = jnp.zeros(q.shape[:-1], bool)
     if init is not None:
+        # The closed form is NaN exactly where a weighted point, target or weight is NaN (padding
+        # with zero weight is masked). From a finite `init` the iterations stopped at once and
+        # returned `init`: a finite wrong rotation (with rms NaN). The closed form's verdict holds.
+        poisoned = ~jnp.all(jnp.isfinite(q), axis=-1)
         q = init
     if iterative and loss is None:  # least squares: the compressed problem, from the moments
         one = lambda m, q, s: _iterative.solve_compressed(  # noqa: E731
@@ -158,7 +163,7 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
     # Without weights, `w` is a constant of ones and XLA constant-folds `any(w < 0)` over the whole
     # batch at compile time (1.4 s at 10⁴ × 100, 6.5 s at 10⁵): skip the test it cannot fail.
     negative = jnp.any(w < 0, axis=-1) if weighted else jnp.zeros(w.shape[:-1], bool)
-    invalid = negative | ~(loss_scale > 0)
+    invalid = negative | ~(loss_scale > 0) | poisoned
     nan = lambda x: jnp.where(invalid.reshape(invalid.shape + (1,) * (x.ndim - invalid.ndim)), jnp.nan, x)  # noqa: E731
     q, t, s, rms = nan(q), nan(t), nan(s), nan(rms)
     cov = None

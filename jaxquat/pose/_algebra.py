@@ -19,6 +19,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
+from .._algebra import batch_tuple
 from .._matrix import from_matrix as _quat_from_matrix
 from .._matrix import to_matrix as _quat_to_matrix
 from .._public import public
@@ -108,7 +109,7 @@ def identity(shape: int | tuple[int, ...] = (), dtype=None) -> Pose:
         >>> jq.pose.identity(3).shape
         (3, 7)
     """
-    shape = (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
+    shape = batch_tuple(shape, "pose.identity")
     dtype = float_dtype(0.0) if dtype is None else dtype
     return jnp.broadcast_to(jnp.array([1, 0, 0, 0, 0, 0, 0], dtype=dtype), shape + (7,))
 
@@ -291,7 +292,7 @@ def random(key: jax.Array, shape: int | tuple[int, ...] = (), dtype=None, *,
         >>> print(T.shape, bool(abs(float(T[:, 4:].std()) - 10.0) < 1.0))
         (1000, 7) True
     """
-    shape = (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
+    shape = batch_tuple(shape, "pose.random")
     dtype = float_dtype(0.0) if dtype is None else jnp.dtype(dtype)
     kq, kt = jax.random.split(key)
     t = jnp.asarray(translation_scale, dtype) * jax.random.normal(kt, shape + (3,), dtype=dtype)
