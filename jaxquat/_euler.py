@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import re
 
 import jax
@@ -57,10 +58,11 @@ def from_euler(angles: ArrayLike, seq: str) -> Quat:
     return C.stack(*C.hamilton(C.hamilton(first, second), third))
 
 
-@jax.custom_jvp
-def _safe_atan2(y, x):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def _safe_atan2(y, x, scaled=False):
     """atan2 with a zero (not NaN) gradient at the origin (the gimbal-lock case).
 
+    `scaled`: `(x, y)` are already rescaled, their squares safe (the rule skips its rescale).
     Through `atan2_nonneg` on `|y|` (float32: the Cephes polynomial; XLA:CPU's `atan2` dominated
     `to_euler`, 107 -> 65 ms at N = 1e6, jaxlie 80; float64: `jnp.arctan2`). `|y|` is taken as a select so
     that its derivative at `y = 0` is 1, not `jnp.abs`'s 0: the angle's derivative there is
@@ -73,14 +75,19 @@ def _safe_atan2(y, x):
 
 
 @_safe_atan2.defjvp
-def _safe_atan2_jvp(primals, tangents):
+def _safe_atan2_jvp(scaled, primals, tangents):
     """`(x dy − y dx)/(x² + y²)`, 0 at the origin: autodiff of the polynomial's selects and
-    divides made `to_euler`'s gradient 3x its forward (6x jaxlie's)."""
+    divides made `to_euler`'s gradient 3x its forward (6x jaxlie's).
+
+    On `(x, y)` rescaled by a power of two, `2^-k (x_s dy − y_s dx)/(x_s² + y_s²)`: the raw squares
+    underflowed (read as the origin: a zero gradient below ~2^-59 in float32) or overflowed.
+    """
     (y, x), (dy, dx) = primals, tangents
-    r2 = x * x + y * y
+    ys, xs, unscale = (y, x, 1.0) if scaled else rescale(y, x)
+    r2 = xs * xs + ys * ys
     origin = r2 == 0
-    inv = jnp.where(origin, jnp.zeros_like(r2), 1.0 / jnp.where(origin, jnp.ones_like(r2), r2))
-    return _safe_atan2(y, x), (x * dy - y * dx) * inv
+    inv = jnp.where(origin, jnp.zeros_like(r2), 1.0 / jnp.where(origin, jnp.ones_like(r2), r2 * unscale))
+    return _safe_atan2(y, x, scaled), (xs * dy - ys * dx) * inv
 
 
 def _wrap(x):
@@ -119,20 +126,23 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     if symmetric:
         k = 3 - i - j
     sign = (i - j) * (j - k) * (k - i) // 2
-    w, *v = C.unstack(q)
     if symmetric:
+        # raw components: the atan2s are scale-invariant, and only the squares need the rescale
+        w, *v = C.unstack(q)
         a, b, c, d = w, v[i], v[j], v[k] * sign
+        na, nb, nc, nd, _ = rescale(a, b, c, d)
     else:
         # sums read by ~10 stages of the kernel, and by its derivative: written out once
-        # (`written_out`; the gradient ran 3x faster, the forward level). Symmetric sequences read
-        # raw components, which are no cheaper written out.
+        # (`written_out`; the gradient ran 3x faster, the forward level). They are sums of the
+        # components rescaled by a power of two (`max |c|` in [1, 2)): sums of the raw ones fell
+        # below the smallest normal number near 64 × it, and XLA:CPU flushed them to zero
+        # (silently wrong angles, up to 2.3 rad)
+        w, *v, _ = rescale(*C.unstack(q))
         a, b, c, d = written_out(w - v[j], v[i] + v[k] * sign, v[j] + w, v[k] * sign - v[i])
-    # only the squares need the power-of-two rescale (the atan2s are scale-invariant): `cd`, `ab`
-    # are 2^-k times the true norms, consistently in `second` and in the lock tests below
-    sa, sb, sc, sd, _ = rescale(a, b, c, d)
-    cd, ab = sqrt0(sc * sc + sd * sd), sqrt0(sa * sa + sb * sb)
-    second = 2.0 * _safe_atan2(cd, ab)  # both ≥ 0 (and both 0 only for zero or NaN input)
-    half_sum, half_diff = _safe_atan2(b, a), _safe_atan2(d, c)
+        na, nb, nc, nd = a, b, c, d
+    cd, ab = sqrt0(nc * nc + nd * nd), sqrt0(na * na + nb * nb)
+    second = 2.0 * _safe_atan2(cd, ab, True)  # both ≥ 0 (and both 0 only for zero or NaN input)
+    half_sum, half_diff = _safe_atan2(b, a, not symmetric), _safe_atan2(d, c, not symmetric)
     tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
     at_zero, at_pi = cd <= tiny, ab <= tiny
     regular = ~(at_zero | at_pi)

@@ -100,6 +100,30 @@ def test_extreme_magnitudes_scale_invariance(dtype, same_scale):
         assert_close(out, expected, atol=64 * _eps(dtype), rtol=64 * _eps(dtype)), name
 
 
+@pytest.mark.parametrize("seq", ["xyz", "XZY", "zyx", "YXZ", "zxz", "XYX"])
+def test_to_euler_values_and_gradients_at_extreme_magnitudes(dtype, seq):
+    # Regression: the Tait–Bryan sums of raw components fell below the smallest normal number near
+    # 64 × it and were flushed to zero (angles wrong by up to 2.3 rad in ~6 % of rows), and the
+    # atan2 derivative squared raw values (a zero gradient below ~2^-59 and above ~2^62 in float32)
+    q = _bounded_quats(256)
+    s = magnitudes(dtype)
+    cast = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+    fn = jax.jit(jax.vmap(jax.vmap(lambda x: jq.to_euler(x, seq))))
+    angles = np.asarray(fn(cast(s[:, None, None] * q)), np.float64)
+    ref = np.asarray(jq.to_euler(cast(q), seq), np.float64)
+    wrapped = np.angle(np.exp(1j * (angles - ref)))
+    assert np.abs(wrapped).max() <= 64 * _eps(dtype)
+    # gradients scale as 1/s (the angles are scale-invariant), away from gimbal lock, wherever
+    # they are normal numbers (at max/8 they are about the smallest normal number)
+    second = ref[:, 1] if seq[0] == seq[2] or seq[0].upper() == seq[2].upper() else ref[:, 1] + np.pi / 2
+    away = np.abs(np.sin(second)) > 0.1
+    grad = jax.jit(jax.vmap(jax.grad(lambda x: jnp.sum(jq.to_euler(x, seq) * jnp.array([0.3, -0.5, 0.7], dtype)))))
+    g1 = np.asarray(grad(cast(q)), np.float64)[away]
+    for c in s[s < float(jnp.finfo(dtype).max) / 1e3]:
+        gc = np.asarray(grad(cast(c * q)), np.float64)[away] * c
+        assert_close(gc, g1, atol=1e-3 * np.abs(g1).max(), rtol=1e-3)
+
+
 def test_extreme_magnitudes_homogeneous_functions(dtype):
     s = magnitudes(dtype)[:, None]
     q = jnp.asarray(s[..., None] * Q, dtype)
