@@ -358,8 +358,12 @@ def angle_between(a: ArrayLike, b: ArrayLike) -> Scalar:
     Its gradient is exactly 0 at a perfect match — `b` bit-identical to `a`, `−a`, or `a` times
     a power of two (`2a`) — eager, under `jit` and under `vmap`: `vec(b a*)` is computed from
     the difference `b ∓ a`, which is exactly 0 there whatever the compiler contracts. At
-    θ = π (`⟨a, b⟩ = 0`) the gradient is exactly 0 too (the minimal-norm subgradient of the
-    ridge). A zero or NaN input gives NaN.
+    θ = π the gradient is exactly 0 too (the minimal-norm subgradient of the ridge) wherever the
+    computed `⟨a, b⟩` is exactly 0 (e.g. `a = [1, 0, 0, 0]`, `b = [0, 1, 0, 0]`). A pair
+    orthogonal only in exact arithmetic, such as `[.6, .8, 0, 0]` and `[−.8, .6, 0, 0]`, can
+    compute `⟨a, b⟩ = ±1e-8` (a fused multiply-add keeps one product's rounding): that is a
+    point on one sheet, 1e-8 from the ridge, and gets that sheet's one-sided slope, as `|x|` at
+    `x = 1e-8` has slope 1. A zero or NaN input gives NaN.
 
     Examples:
         >>> import jaxquat as jq

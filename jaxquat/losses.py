@@ -17,7 +17,8 @@ and keeps float32/float64. Which to choose, by the behaviour of the gradient:
 double cover. There jaxquat returns the minimal-norm subgradient, exactly 0, never NaN: at
 θ = 0 whenever `p` is bit-identical to `q`, `−q` or `q` times a power of two (the relative
 rotation is computed from the difference `p ∓ q`, exactly 0 there whatever XLA contracts into
-fused multiply-adds, eager, under `jit` and under `vmap`), and at exactly θ = π. Inputs equal
+fused multiply-adds, eager, under `jit` and under `vmap`), and at θ = π wherever the computed
+`⟨q, p⟩` is exactly 0 (`jaxquat.angle_between` says when it is not). Inputs equal
 only up to rounding are a point 1e-16 away, where the gradient of a cone has its full slope in
 some direction. For Hessians, Gauss–Newton, or a gradient that vanishes smoothly at a perfect
 match, use a squared loss. All losses are invariant to the scale of non-zero inputs at any

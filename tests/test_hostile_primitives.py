@@ -296,6 +296,25 @@ def test_subgradient_at_exactly_pi_is_zero(dtype, name):
 
 
 @pytest.mark.compiled_rounding
+@pytest.mark.parametrize("name", ["angle_between", "geodesic"])
+def test_near_pi_pairs_get_zero_or_their_sheets_slope(dtype, name):
+    # What the docs say at θ = π for pairs orthogonal only in exact arithmetic (b = a·i and the
+    # like): in each row the gradient is exactly 0 (the computed ⟨a, b⟩ was 0) or the one-sided
+    # slope of one sheet (the gradient at a point moved 1e-3 onto that sheet, to O(1e-3)); the
+    # computed ⟨a, b⟩ inside the function is not observable, so either sheet is accepted
+    a = jnp.asarray(_bounded_quats(64), dtype)
+    b = jnp.stack([-a[:, 1], a[:, 0], -a[:, 3], a[:, 2]], axis=-1)  # ⟨a, b⟩ = 0 in exact arithmetic
+    grads = _grads(_CONES[name])
+    sheets = [np.asarray(grads["vmap"](a, b + side * 1e-3 * a)[0], np.float64) for side in (1.0, -1.0)]
+    for mode, g in grads.items():
+        ga, gb = (np.asarray(x, np.float64) for x in _apply(mode, g, a, b))
+        n = len(ga)
+        zero = np.all(ga == 0, axis=1) & np.all(gb == 0, axis=1)
+        near = [np.max(np.abs(ga - sheet[:n]), axis=1) < 2e-2 for sheet in sheets]
+        assert np.all(zero | near[0] | near[1]), (mode, ga[~(zero | near[0] | near[1])])
+
+
+@pytest.mark.compiled_rounding
 def test_angle_gradient_at_identity_and_pi_is_zero(dtype):
     q = jnp.asarray([[2.0, 0, 0, 0], [0.0, 0, 3.0, 0], [0.0, 1.0, 1.0, 0.0]], dtype)
     for g in (jax.vmap(jax.grad(jq.angle)), jax.jit(jax.vmap(jax.grad(jq.angle)))):
