@@ -9,6 +9,7 @@ from ._algebra import Quat
 from ._checks import check_nonnegative
 from ._eig import top_eigh
 from ._public import public
+from ._safe import rescale
 from ._shapes import as_floats, batch_shape, check_last
 
 
@@ -79,9 +80,10 @@ def _top(q, weights):
 
 
 def _unit(q):
-    """`q/‖q‖` at any magnitude: divided by its largest |component| first (an exact power of two),
-    so that squares neither overflow above ~1e19 nor underflow below ~1e-19 in float32."""
-    big = jnp.max(jnp.abs(q), axis=-1, keepdims=True)
-    _, e = jnp.frexp(jnp.where(big > 0, big, 1.0))
-    scaled = jnp.ldexp(q, -e)
+    """`q/‖q‖` at any magnitude: rescaled by a power of two first (`_safe.rescale`), so that
+    squares neither overflow above ~1e19 nor underflow below ~1e-19 in float32. (`frexp` and
+    `ldexp` did the same for the values, but the gradient through `ldexp` was 6 % off at
+    ‖q‖ = 2^120 and 0 at 2^124 in float32; `rescale`'s scale is a constant for autodiff.)"""
+    *scaled, _ = rescale(*(q[..., i] for i in range(4)))
+    scaled = jnp.stack(scaled, axis=-1)
     return scaled / jnp.sqrt(jnp.sum(scaled * scaled, axis=-1, keepdims=True))

@@ -306,6 +306,15 @@ def test_mean_is_scale_invariant_over_the_whole_float32_range():
     scales = np.array([1e-30, 1e-25, 1e-19, 1.0, 1e19, 1e30, 1e36])  # components stay normal numbers
     out = jax.jit(jq.mean)(jnp.asarray(qs * scales[:, None], jnp.float32))  # each key its own scale
     assert_quat_close(out, ref, 1e-5)
+    # gradients scale as 1/c wherever they stay well inside the normal range (through frexp and
+    # ldexp they were 3e-6 off at 2^±110 and 6 % at 2^120; within ~2^4 of the range's ends the
+    # gradient itself nears the smallest normal number and loses digits, as every function's)
+    near = jnp.asarray(0.3 * qs + [1.0, 0.0, 0.0, 0.0], jnp.float32)
+    grad = jax.jit(jax.grad(lambda x: jnp.sum(jq.mean(x) * jnp.array([0.1, 0.7, -0.4, 0.2]))))
+    g1 = np.asarray(grad(near))
+    for k in (-110, -60, 60, 110, 116):  # components stay normal numbers
+        c = np.float32(2.0**k)
+        assert_close(np.asarray(grad(near * c)) * c, g1, 2e-6 * np.abs(g1).max())
 
 
 # --- item 6: interpolation --------------------------------------------------------------------
