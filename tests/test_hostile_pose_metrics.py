@@ -173,8 +173,14 @@ def _pose_loss(A, B):
     return jnp.sum(jq.losses.pose_geodesic(A, B))
 
 
+def _transfer_loss(A, B):
+    # smooth, so 0 at a match only up to rounding unless formed from differences (it gave 4e-7:
+    # `ra + ta − rb − tb` kept the rounding of `ra + ta`)
+    return jnp.sum(jq.losses.pose_point_transfer(A, B, jnp.asarray([[1.0, -2.0, 0.5], [0.3, 0.2, 3.0]], A.dtype)))
+
+
 @pytest.mark.compiled_rounding
-@pytest.mark.parametrize("fn", [_pose_loss, _metric_loss], ids=["pose_geodesic", "metrics"])
+@pytest.mark.parametrize("fn", [_pose_loss, _metric_loss, _transfer_loss], ids=["pose_geodesic", "metrics", "transfer"])
 def test_exact_match_gradient_zero(dtype, fn):
     """Gradient exactly 0 (finite) at bit-identical partners (q, q), (q, −q), (q, 2q), eager, jit, vmap.
 

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.test_util import check_grads
 from scipy.spatial.transform import RigidTransform, Rotation, Slerp
 
 import jaxquat as jq
@@ -233,6 +234,16 @@ def test_pose_losses_against_scipy(x64):
     qa, ta = P.to_parts(A)
     qb, tb = P.to_parts(B)
     assert_close(L.pose_point_transfer(A, B, pts), L.point_transfer(qa, ta, qb, tb, pts), 1e-12)
+    # numpy oracle: the points moved by both poses (scipy rotations), weighted mean of squares
+    w = RNG.uniform(0.1, 2.0, size=(50, 8))
+    ra = np.stack([_scipy(A[k]).apply(pts[k]) for k in range(50)])  # rotated and translated
+    rb = np.stack([_scipy(B[k]).apply(pts[k]) for k in range(50)])
+    err = np.sum((ra - rb) ** 2, -1)
+    assert_close(L.pose_point_transfer(A, B, pts, w), np.sum(w * err, -1) / np.sum(w, -1), 1e-10)
+    # smooth, second derivatives included, at a match (the relative rotation's sign switch) too
+    x = jnp.asarray(pts[0, :3])
+    for b in (B[0], A[0]):
+        check_grads(lambda a, b: L.pose_point_transfer(a, b, x), (A[0], b), order=2, modes=["fwd", "rev"])
 
 
 def test_pose_losses_exact_at_a_perfect_match_under_jit(dtype):
