@@ -240,10 +240,19 @@ def test_pose_losses_against_scipy(x64):
     rb = np.stack([_scipy(B[k]).apply(pts[k]) for k in range(50)])
     err = np.sum((ra - rb) ** 2, -1)
     assert_close(L.pose_point_transfer(A, B, pts, w), np.sum(w * err, -1) / np.sum(w, -1), 1e-10)
-    # smooth, second derivatives included, at a match (the relative rotation's sign switch) too
+    # smooth: check_grads away from a match; at a match (the relative rotation's sign switch)
+    # the Hessian equals that of the plain formula (check_grads' VJP-of-VJP check fails there
+    # for the plain formula too: the first VJP vanishes at a zero residual)
     x = jnp.asarray(pts[0, :3])
-    for b in (B[0], A[0]):
-        check_grads(lambda a, b: L.pose_point_transfer(a, b, x), (A[0], b), order=2, modes=["fwd", "rev"])
+    f = lambda a, b: L.pose_point_transfer(a, b, x)  # noqa: E731
+    check_grads(f, (A[0], B[0]), order=2, modes=["fwd", "rev"])
+
+    def plain(a, b):
+        return jnp.mean(jnp.sum((jq.rotate(a[:4], x) + a[None, 4:] - jq.rotate(b[:4], x) - b[None, 4:]) ** 2, -1))
+
+    for hess, ref in zip(jax.tree.leaves(jax.hessian(f, (0, 1))(A[0], A[0])),
+                         jax.tree.leaves(jax.hessian(plain, (0, 1))(A[0], A[0]))):
+        assert_close(hess, ref, 1e-10)
 
 
 def test_pose_losses_exact_at_a_perfect_match_under_jit(dtype):
