@@ -17,7 +17,7 @@ from scipy.spatial.transform import RigidTransform, Rotation
 
 import jaxquat as jq
 
-from helpers import random_quats
+from helpers import assert_close, random_quats
 
 rng = np.random.default_rng(1010)
 K = 6
@@ -177,6 +177,27 @@ def _transfer_loss(A, B):
     # smooth, so 0 at a match only up to rounding unless formed from differences (it gave 4e-7:
     # `ra + ta − rb − tb` kept the rounding of `ra + ta`)
     return jnp.sum(jq.losses.pose_point_transfer(A, B, jnp.asarray([[1.0, -2.0, 0.5], [0.3, 0.2, 3.0]], A.dtype)))
+
+
+@pytest.mark.compiled_rounding
+def test_pose_point_transfer_hostile_quaternions(dtype):
+    # Regressions of its difference-based form (526d86f): a zero q_b gave a finite loss (the
+    # relative vector of (0, q_a) is rounding); via `difference_c`, q_a and q_b of very different
+    # norms underflowed to NaN. Scale-invariant in each quaternion, crossed magnitudes included.
+    # (compiled_rounding: under the suite's fast flags that rounding happened to be exactly 0)
+    A, B = jnp.asarray(POSES, dtype), jnp.asarray(POSES_B, dtype)
+    x = jnp.asarray([[1.0, -2.0, 0.5], [0.3, 0.2, 3.0]], dtype)
+    loss = jax.jit(jax.vmap(jq.losses.pose_point_transfer, (0, 0, None)))
+    ref = np.asarray(loss(A, B, x), np.float64)
+    for c in (1e-30, 1e-19, 1e19, 1e30):
+        big = np.asarray(loss(A.at[:, :4].multiply(c), B.at[:, :4].multiply(1 / c), x), np.float64)
+        assert_close(big, ref, 0.0, rtol=64 * float(jnp.finfo(dtype).eps))
+    for bad in (0.0, jnp.nan):
+        for i in (0, 1):
+            args = [A, B]
+            args[i] = args[i].at[:-1, :4].set(bad)  # every row but the last
+            out = np.asarray(loss(*args, x))
+            assert np.all(np.isnan(out[:-1])) and np.isfinite(out[-1]), (bad, i)
 
 
 @pytest.mark.compiled_rounding

@@ -16,7 +16,7 @@ from .. import _components as C
 from .._public import public
 from .._safe import rescale, rescale_nonzero, sqrt0
 from .._shapes import batch_shape, prepare
-from ._algebra import difference_c, pack, rotate, split
+from ._algebra import difference_c, pack, rotate, rotation_offset, split
 from ._explog import log
 
 Scalar = Float[Array, "*batch"]
@@ -131,16 +131,17 @@ def pose_point_transfer(a: ArrayLike, b: ArrayLike, points: ArrayLike, weights: 
     work = jnp.float32 if jnp.finfo(dtype).bits < 32 else dtype
     (qa, ta), (qb, tb) = split(a.astype(work)), split(b.astype(work))
     x = tuple(c.astype(work) for c in x)
-    # `R_a x + t_a − R_b x − t_b = (t_a − t_b) − (R(d) − I) R_a x` with `d = b a*`, whose vector
-    # part is formed from the difference `b ∓ a` (`C.relative_vector`): exactly 0 at bit-identical
-    # poses (also `q_b = −q_a` or `2 q_a`) whatever XLA contracts into fused multiply-adds, so the
-    # gradient there is exactly 0 too (the two rotated copies subtracted gave 4e-7 under `jit`)
-    *ca, _ = rescale(*qa)
-    *cb, _ = rescale(*qb)
-    dw, du = C.relative_vector(ca, cb)
-    y = rotate(qa, x)
-    t = tuple((2.0 / (dw * dw + C.sumsq(*du))) * c for c in C.cross(du, y))
-    turn = tuple(dw * ti + ci for ti, ci in zip(t, C.cross(du, t)))  # (R(d) − I) y
-    err = C.sumsq(*((sa - sb) - di for sa, sb, di in zip(ta, tb, turn)))
+    # `T_b x − T_a x = (R_d − I) R_a x + (t_b − t_a)` with `d = b a*` up to a positive factor
+    # (`rotation_offset` is scale-invariant), its vector part from the difference `b ∓ a` of the
+    # rescaled quaternions (`C.relative_vector`): exactly 0 at bit-identical poses (also
+    # `q_b = −q_a` or `2 q_a`) whatever XLA contracts into fused multiply-adds, so the gradient
+    # there is exactly 0 too (the two moved copies subtracted gave 4e-7 under `jit`). Not
+    # `difference_c`: its `2^(kb − ka)` factor underflows for `q_a`, `q_b` of very different norms.
+    *ca, ua = rescale(*qa)
+    *cb, ub = rescale(*qb)
+    dot, vec = C.relative_vector(ca, cb)
+    dot = jnp.where((ua > 0) & (ub > 0), dot, jnp.nan)  # a zero q_b has no rotation (vec is rounding)
+    turn = rotation_offset((dot, *vec), rotate(qa, x))
+    err = C.sumsq(*(o + (sb - sa) for o, sa, sb in zip(turn, ta, tb)))
     weights = jnp.broadcast_to(weights, batch + (m,)).astype(work)
     return (jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)).astype(dtype)
