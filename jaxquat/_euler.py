@@ -110,7 +110,8 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     round-trips to rounding error: `from_euler(to_euler(q, s), s) == ±q`. Gradients are finite
     everywhere and correct away from gimbal lock (where the angles are not differentiable).
     Invariant to the scale of `q` at any magnitude (rescaled by a power of two first); the zero
-    quaternion and NaN or inf components give NaN in all three angles.
+    quaternion and NaN or inf components give NaN in all three angles. float16/bfloat16 are
+    computed in float32 and rounded back.
 
     Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
@@ -120,6 +121,16 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
     """
     (i, j, k), extrinsic = _parse("to_euler", seq)
     q = quats("to_euler", q=q)
+    if jnp.finfo(q.dtype).bits < 32:
+        # float16/bfloat16 in float32, rounded back: the gimbal-lock test is relative to the
+        # dtype's eps, and bfloat16's (8e-3) sent rows 0.1 rad from lock down the locked branch
+        # (a round trip off by 0.28 rad)
+        return _to_euler(q.astype(jnp.float32), (i, j, k), extrinsic).astype(q.dtype)
+    return _to_euler(q, (i, j, k), extrinsic)
+
+
+def _to_euler(q, axes, extrinsic):
+    i, j, k = axes
     if not extrinsic:
         i, j, k = k, j, i
     symmetric = i == k

@@ -124,6 +124,18 @@ def test_to_euler_values_and_gradients_at_extreme_magnitudes(dtype, seq):
         assert_close(gc, g1, atol=1e-3 * np.abs(g1).max(), rtol=1e-3)
 
 
+@pytest.mark.parametrize("half", [jnp.float16, jnp.bfloat16], ids=["float16", "bfloat16"])
+def test_to_euler_in_half_precision_round_trips(half):
+    # Regression: the gimbal-lock test used bfloat16's eps (8e-3), so rows ~0.1 rad from lock took
+    # the locked branch: from_euler(to_euler(q)) was off by up to 0.28 rad. Now computed in float32.
+    q = jnp.asarray(random_quats(np.random.default_rng(5), 500), half)
+    for seq in ("xyz", "ZXZ"):
+        angles = jq.to_euler(q, seq)
+        assert angles.dtype == half
+        back = jq.from_euler(angles.astype(jnp.float32), seq)
+        assert float(jnp.max(jq.angle_between(back, q.astype(jnp.float32)))) < 4 * float(jnp.finfo(half).eps)
+
+
 def test_extreme_magnitudes_homogeneous_functions(dtype):
     s = magnitudes(dtype)[:, None]
     q = jnp.asarray(s[..., None] * Q, dtype)
