@@ -12,7 +12,7 @@ from jaxtyping import ArrayLike
 from . import _components as C
 from ._algebra import Quat, Vec3
 from ._public import public
-from ._safe import atan2_nonneg, rescale, sin_cos, sqrt0, written_out
+from ._safe import atan2_nonneg, rescale, rescale_with_scale, sin_cos, sqrt0, written_out
 from ._shapes import prepare, quats
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
@@ -58,36 +58,14 @@ def from_euler(angles: ArrayLike, seq: str) -> Quat:
     return C.stack(*C.hamilton(C.hamilton(first, second), third))
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
-def _safe_atan2(y, x, scaled=False):
-    """atan2 with a zero (not NaN) gradient at the origin (the gimbal-lock case).
-
-    `scaled`: `(x, y)` are already rescaled, their squares safe (the rule skips its rescale).
-    Through `atan2_nonneg` on `|y|` (float32: the Cephes polynomial; XLA:CPU's `atan2` dominated
-    `to_euler`, 107 -> 65 ms at N = 1e6, jaxlie 80; float64: `jnp.arctan2`). `|y|` is taken as a select so
-    that its derivative at `y = 0` is 1, not `jnp.abs`'s 0: the angle's derivative there is
-    `1/x`, not 0.
-    """
+def _safe_atan2(y, x):
+    """atan2 that is 0 at the origin (the gimbal-lock case), through `atan2_nonneg` on `|y|`
+    (float32: the Cephes polynomial; XLA:CPU's `atan2` dominated `to_euler`, 107 -> 65 ms at
+    N = 1e6, jaxlie 80; float64: `jnp.arctan2`). Its derivative is `to_euler`'s rule's."""
     origin = (y == 0) & (x == 0)
     neg = y < 0
     angle = atan2_nonneg(jnp.where(neg, -y, y), jnp.where(origin, jnp.ones_like(x), x))
     return jnp.where(origin, 0.0, jnp.where(neg, -angle, angle))
-
-
-@_safe_atan2.defjvp
-def _safe_atan2_jvp(scaled, primals, tangents):
-    """`(x dy − y dx)/(x² + y²)`, 0 at the origin: autodiff of the polynomial's selects and
-    divides made `to_euler`'s gradient 3x its forward (6x jaxlie's).
-
-    On `(x, y)` rescaled by a power of two, `2^-k (x_s dy − y_s dx)/(x_s² + y_s²)`: the raw squares
-    underflowed (read as the origin: a zero gradient below ~2^-59 in float32) or overflowed.
-    """
-    (y, x), (dy, dx) = primals, tangents
-    ys, xs, unscale = (y, x, 1.0) if scaled else rescale(y, x)
-    r2 = xs * xs + ys * ys
-    origin = r2 == 0
-    inv = jnp.where(origin, jnp.zeros_like(r2), 1.0 / jnp.where(origin, jnp.ones_like(r2), r2 * unscale))
-    return _safe_atan2(y, x, scaled), (xs * dy - ys * dx) * inv
 
 
 def _wrap(x):
@@ -125,18 +103,83 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
         # float16/bfloat16 in float32, rounded back: the gimbal-lock test is relative to the
         # dtype's eps, and bfloat16's (8e-3) sent rows 0.1 rad from lock down the locked branch
         # (a round trip off by 0.28 rad)
-        return _to_euler(q.astype(jnp.float32), (i, j, k), extrinsic).astype(q.dtype)
-    return _to_euler(q, (i, j, k), extrinsic)
+        return _to_euler_rule(q.astype(jnp.float32), (i, j, k), extrinsic).astype(q.dtype)
+    return _to_euler_rule(q, (i, j, k), extrinsic)
 
 
-def _to_euler(q, axes, extrinsic):
+def _layout(axes, extrinsic):
+    """`(i, j, k, sign, symmetric)` of Bernardes & Viollet's method for the sequence's axes."""
     i, j, k = axes
     if not extrinsic:
         i, j, k = k, j, i
     symmetric = i == k
     if symmetric:
         k = 3 - i - j
-    sign = (i - j) * (j - k) * (k - i) // 2
+    return i, j, k, (i - j) * (j - k) * (k - i) // 2, symmetric
+
+
+def _abcd(components, layout):
+    """The method's `(a, b, c, d)`: linear in the components (so in their tangents too)."""
+    i, j, k, sign, symmetric = layout
+    w, *v = components
+    if symmetric:
+        return w, v[i], v[j], v[k] * sign
+    return w - v[j], v[i] + v[k] * sign, v[j] + w, v[k] * sign - v[i]
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
+def _to_euler_rule(q, axes, extrinsic):
+    return _to_euler(q, axes, extrinsic)
+
+
+@_to_euler_rule.defjvp
+def _to_euler_jvp(axes, extrinsic, primals, tangents):
+    """The angles' tangents from `(a, b, c, d)` and eight per-row factors.
+
+    With `(a, b, c, d)` from `q` and `dq` rescaled by one power of two (`rescale_with_scale`:
+    raw squares underflow or overflow at extreme magnitudes), `r₁ = a² + b²`, `r₂ = c² + d²`:
+    `d half_sum = (a db − b da)/r₁`, `d half_diff = (c dd − d dc)/r₂` and
+    `d second = 2 (√r₁/√r₂ (c dc + d dd) − √r₂/√r₁ (a da + b db))/(r₁ + r₂)`, each factor 0
+    where its divisor is 0 (at the lock, where the angles are not differentiable, and for the
+    zero quaternion), the selects of the lock and of invalid input as in `_to_euler`.
+
+    `(a, b, c, d)` are written out once (`written_out`), so the four columns of the gradient
+    read them instead of recomputing them from `q`. Autodiff through the kernel (the atan2 rules,
+    square roots and selects) ran 26 passes over the rows: `to_euler(q, "xyz")`'s gradient took
+    4.8x its forward and 2.7x jaxlie's gradient; now 0.3x and 0.7x (interleaved, N = 1e6 float32).
+    The rule is plain `jnp`, so it is differentiated again for Hessians.
+    """
+    (q,), (dq,) = primals, tangents
+    out = _to_euler_rule(q, axes, extrinsic)
+    layout = _layout(axes, extrinsic)
+    *c, _, scale = rescale_with_scale(*C.unstack(q))
+    a, b, c, d = written_out(*_abcd(c, layout))
+    r1, r2 = a * a + b * b, c * c + d * d
+    ab, cd = sqrt0(r1), sqrt0(r2)
+    inv = lambda x: jnp.where(x == 0, jnp.zeros_like(x), 1.0 / jnp.where(x == 0, jnp.ones_like(x), x))  # noqa: E731
+    i1, i2, i12 = inv(r1), inv(r2), 2.0 * inv(r1 + r2)
+    k2, k1 = i12 * ab * inv(cd), i12 * cd * inv(ab)
+    fa1, fb1, fc2, fd2, fc, fd, fa, fb = (a * i1, b * i1, c * i2, d * i2, c * k2, d * k2, a * k1, b * k1)
+    da, db, dc, dd = _abcd([x * scale for x in C.tangent_components(dq)], layout)
+    d_sum = fa1 * db - fb1 * da
+    d_diff = fc2 * dd - fd2 * dc
+    d_second = fc * dc + fd * dd - fa * da - fb * db
+    tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
+    at_zero, at_pi = cd <= tiny, ab <= tiny
+    regular = ~(at_zero | at_pi)
+    zero = jnp.zeros_like(d_sum)
+    locked = jnp.where(at_zero, 2.0 * d_sum, 2.0 * d_diff * (-1.0 if extrinsic else 1.0))
+    first = jnp.where(regular, d_sum - d_diff, locked if extrinsic else zero)
+    third = jnp.where(regular, d_sum + d_diff, zero if extrinsic else locked)
+    if not layout[4]:
+        third = third * layout[3]
+    tan = (first, d_second, third) if extrinsic else (third, d_second, first)
+    valid = (cd + ab > 0) & (cd + ab < jnp.inf)
+    return out, C.stack(*(jnp.where(valid, x, zero) for x in tan))
+
+
+def _to_euler(q, axes, extrinsic):
+    i, j, k, sign, symmetric = _layout(axes, extrinsic)
     if symmetric:
         # raw components: the atan2s are scale-invariant, and only the squares need the rescale
         w, *v = C.unstack(q)
@@ -152,8 +195,8 @@ def _to_euler(q, axes, extrinsic):
         a, b, c, d = written_out(w - v[j], v[i] + v[k] * sign, v[j] + w, v[k] * sign - v[i])
         na, nb, nc, nd = a, b, c, d
     cd, ab = sqrt0(nc * nc + nd * nd), sqrt0(na * na + nb * nb)
-    second = 2.0 * _safe_atan2(cd, ab, True)  # both ≥ 0 (and both 0 only for zero or NaN input)
-    half_sum, half_diff = _safe_atan2(b, a, not symmetric), _safe_atan2(d, c, not symmetric)
+    second = 2.0 * _safe_atan2(cd, ab)  # both ≥ 0 (and both 0 only for zero or NaN input)
+    half_sum, half_diff = _safe_atan2(b, a), _safe_atan2(d, c)
     tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
     at_zero, at_pi = cd <= tiny, ab <= tiny
     regular = ~(at_zero | at_pi)

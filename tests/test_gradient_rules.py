@@ -1,7 +1,7 @@
 """The derivative rules written for speed (issue #11) against autodiff-free oracles.
 
 `unstack`'s slice rule (every primitive), the custom_jvp rules of `angle_between` and of the
-chordal family's sin²(θ/2), and `to_euler`'s atan2 rule: first and second derivatives against
+chordal family's sin²(θ/2), and `to_euler`'s whole-kernel rule: first and second derivatives against
 finite differences (float64, both modes), float32 gradients against float64 ones.
 """
 
@@ -66,3 +66,28 @@ def test_to_euler_gradient_where_an_atan2_argument_is_zero(dtype):
     f = jax.grad(lambda t: jq.to_euler(jq.from_axis_angle(jnp.array([1.0, 0.0, 0.0], dtype), t), "xyz")[0])
     for theta in (0.0, 0.3, -0.3):
         np.testing.assert_allclose(float(f(jnp.asarray(theta, dtype))), 1.0, rtol=1e-5)
+
+
+def _all_sequences():
+    axes = [a + b + c for a in "xyz" for b in "xyz" for c in "xyz" if a != b and b != c]
+    return axes + [s.upper() for s in axes]
+
+
+def test_to_euler_rule_matches_central_differences_for_every_sequence(x64):
+    # the rule derives each angle's tangent from the sequence's (a, b, c, d): all 24 sequences
+    # (Tait–Bryan and proper, extrinsic and intrinsic), non-unit q, against central differences
+    q = jnp.asarray(random_quats(rng, 16) * rng.uniform(0.5, 2.0, (16, 1)))
+    eps = 1e-6
+    for seq in _all_sequences():
+        f = jax.jit(lambda q, seq=seq: jq.to_euler(q, seq))
+        jac = jax.jit(jax.vmap(jax.jacrev(lambda x, seq=seq: jq.to_euler(x, seq))))(q)
+        fwd = jax.jit(jax.vmap(jax.jacfwd(lambda x, seq=seq: jq.to_euler(x, seq))))(q)
+        cols = []
+        for m in range(4):
+            e = jnp.zeros((1, 4), q.dtype).at[0, m].set(eps)
+            diff = f(q + e) - f(q - e)
+            diff = jnp.where(diff > np.pi, diff - 2 * np.pi, jnp.where(diff < -np.pi, diff + 2 * np.pi, diff))
+            cols.append(diff / (2 * eps))
+        numeric = np.stack([np.asarray(c) for c in cols], axis=-1)
+        np.testing.assert_allclose(np.asarray(jac), numeric, rtol=1e-6, atol=1e-6, err_msg=seq)
+        np.testing.assert_array_equal(np.asarray(fwd), np.asarray(jac), err_msg=seq)
