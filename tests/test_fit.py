@@ -418,3 +418,28 @@ def test_closed_form_gradient_is_exact_at_any_coordinate_scale(dtype, scale):
     got = scale * np.asarray(jax.jacobian(f)(jnp.asarray(scale * tgt, dtype), jnp.asarray(scale * src, dtype)))
     rel = np.max(np.abs(got - truth)) / np.max(np.abs(truth))
     assert rel < (2e-5 if dtype == jnp.float32 else 1e-12), rel
+
+
+def test_fits_run_in_every_calling_context():
+    # top-level fits compile with XLA:CPU's loop emitters (`fit._compile`), and JAX refuses
+    # compiler options on a nested program (a ValueError under jit, grad or hessian): each context
+    # must take the caller's options, run, and agree with the top-level call
+    from jaxquat.fit import _compile
+
+    rng = np.random.default_rng(5)
+    src, tgt, _ = _problem(rng, b=(3,), m=12, noise=0.01)
+    src, tgt = jnp.asarray(src, jnp.float32), jnp.asarray(tgt, jnp.float32)
+    seen = []
+    jax.jit(lambda x: (seen.append(_compile._top_level()), x)[1])(src)
+    assert seen == [False] and _compile._top_level()
+    for solver in ("closed", "gauss-newton"):
+        top = jq.fit.pose(src, tgt, solver=solver).quaternion
+        fit = lambda s, t, solver=solver: jq.fit.pose(s, t, solver=solver).quaternion  # noqa: E731
+        np.testing.assert_allclose(jax.jit(fit)(src, tgt), top, atol=1e-5)
+        np.testing.assert_allclose(jax.jit(lambda: fit(src, tgt))(), top, atol=1e-5)  # closed-over inputs
+        np.testing.assert_allclose(jax.vmap(fit)(src, tgt), top, atol=1e-5)
+        assert np.all(np.isfinite(jax.grad(lambda t: jnp.sum(fit(src, t)[..., 1]))(tgt)))
+    hess = jax.hessian(lambda t: jnp.sum(jq.fit.rotation(src[0], t).quaternion[1:]))(tgt[0])
+    assert hess.shape == (12, 3, 12, 3) and np.all(np.isfinite(hess))
+    traj = jq.fit.trajectory(jnp.linspace(0.0, 1.0, 3), jnp.linspace(0.0, 1.0, 12), src[0], tgt[0])
+    assert np.all(np.isfinite(traj.keys))

@@ -15,6 +15,7 @@ from .._checks import check_nonnegative, check_positive
 from .._shapes import as_arrays, as_floats, batch_shape, check_last
 from .._sharding import batch_parallel, explicit_mesh_in_context, explicit_spec
 from . import _closed, _iterative, _robust
+from ._compile import fit_jit
 from ._result import FitResult
 
 
@@ -182,7 +183,8 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
 # One compiled program per configuration (solver, loss, flags, shapes): called eagerly, the fit
 # would otherwise dispatch op by op, and the solvers' loops over fresh closures would compile
 # again on every call. Options that are not arrays (solver, loss, tolerances) are static.
-_fit_jit = eqx.filter_jit(_fit)
+# On the CPU with XLA's loop emitters (`_compile`).
+_fit_jit = fit_jit(_fit)
 
 
 def _check_options(fn, solver, weights, loss_scale, irls_steps, init):

@@ -16,6 +16,7 @@ from .._rotvec import from_rotvec, to_rotvec
 from .._shapes import as_arrays, float_dtype
 from . import _robust
 from ._api import rotation
+from ._compile import fit_jit
 from ._iterative import _sqrt_weight
 
 
@@ -104,7 +105,7 @@ def _shaped(key_times, times, source, target, weights, init):
     return key_times, times, source, target, weights, init
 
 
-@eqx.filter_jit  # one program per configuration (see fit._api._fit_jit)
+@fit_jit  # one program per configuration (see fit._api._fit_jit)
 def _trajectory_jit(key_times, times, source, target, weights, *, init, method, smoothness, loss, loss_scale,
                     max_steps, rtol, atol):
     key_times, times, source, target, weights, init = _shaped(key_times, times, source, target, weights, init)
