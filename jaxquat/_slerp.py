@@ -136,7 +136,10 @@ def _dispatch(fn, signed_r2, t):
         far = jnp.any(_reach(t) >= SINCOS_LIMIT)
         return lax.cond(far, functools.partial(fn, closed_xla), functools.partial(fn, closed_xla), signed_r2, t)
     # initial=0: an empty batch (no t at all) takes the interpolating path instead of raising
-    code = jnp.max(jnp.where((t >= 0) & (t <= 1), 0, jnp.where(_reach(t) < SINCOS_LIMIT, 1, 2)), initial=0)
+    # (a float maximum, then the index: one vectorised reduction, where an integer maximum compiled
+    # to a tree of reduce-windows; NaN t gives 2, the comparisons being False)
+    code = jnp.max(jnp.where((t >= 0) & (t <= 1), 0.0, jnp.where(_reach(t) < SINCOS_LIMIT, 1.0, 2.0)), initial=0.0)
+    code = code.astype(jnp.int32)
     paths = (_weights_interpolating, functools.partial(_weights_closed, sincos_poly), closed_xla)
     return lax.switch(code, [functools.partial(fn, w) for w in paths], signed_r2, t)
 
