@@ -159,22 +159,28 @@ def _to_euler_jvp(axes, extrinsic, primals, tangents):
     inv = lambda x: jnp.where(x == 0, jnp.zeros_like(x), 1.0 / jnp.where(x == 0, jnp.ones_like(x), x))  # noqa: E731
     i1, i2, i12 = inv(r1), inv(r2), 2.0 * inv(r1 + r2)
     k2, k1 = i12 * ab * inv(cd), i12 * cd * inv(ab)
-    fa1, fb1, fc2, fd2, fc, fd, fa, fb = (a * i1, b * i1, c * i2, d * i2, c * k2, d * k2, a * k1, b * k1)
+    tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
+    at_zero, at_pi = cd <= tiny, ab <= tiny
+    regular = ~(at_zero | at_pi)
+    valid = (cd + ab > 0) & (cd + ab < jnp.inf)
+    # Factors the selects below drop are set to 0 here, so a zero cotangent never meets an inf or
+    # NaN one in reverse mode (0 · inf = NaN): at the lock `1/r₁` of a subnormal r₁ overflows on
+    # backends that keep subnormals, and invalid input (NaN, inf, zero) gives NaN factors.
+    keep_sum, keep_diff = valid & ~at_pi, valid & ~at_zero
+    zero = jnp.zeros_like(r1)
+    fa1, fb1 = (jnp.where(keep_sum, x, zero) for x in (a * i1, b * i1))
+    fc2, fd2 = (jnp.where(keep_diff, x, zero) for x in (c * i2, d * i2))
+    fc, fd, fa, fb = (jnp.where(valid, x, zero) for x in (c * k2, d * k2, a * k1, b * k1))
     da, db, dc, dd = _abcd([x * scale for x in C.tangent_components(dq)], layout)
     d_sum = fa1 * db - fb1 * da
     d_diff = fc2 * dd - fd2 * dc
     d_second = fc * dc + fd * dd - fa * da - fb * db
-    tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
-    at_zero, at_pi = cd <= tiny, ab <= tiny
-    regular = ~(at_zero | at_pi)
-    zero = jnp.zeros_like(d_sum)
     locked = jnp.where(at_zero, 2.0 * d_sum, 2.0 * d_diff * (-1.0 if extrinsic else 1.0))
     first = jnp.where(regular, d_sum - d_diff, locked if extrinsic else zero)
     third = jnp.where(regular, d_sum + d_diff, zero if extrinsic else locked)
     if not layout[4]:
         third = third * layout[3]
     tan = (first, d_second, third) if extrinsic else (third, d_second, first)
-    valid = (cd + ab > 0) & (cd + ab < jnp.inf)
     return out, C.stack(*(jnp.where(valid, x, zero) for x in tan))
 
 

@@ -28,6 +28,9 @@ _PAIRS = {
 _SINGLE = {
     "to_euler xyz": lambda q: jnp.sum(jq.to_euler(q, "xyz") * jnp.array([1.0, -0.5, 0.25], q.dtype)),
     "to_euler ZXZ": lambda q: jnp.sum(jq.to_euler(q, "ZXZ") * jnp.array([1.0, -0.5, 0.25], q.dtype)),
+    # the rule's four layouts: extrinsic/intrinsic × Tait–Bryan/proper (with xyz and ZXZ above)
+    "to_euler YXZ": lambda q: jnp.sum(jq.to_euler(q, "YXZ") * jnp.array([1.0, -0.5, 0.25], q.dtype)),
+    "to_euler zyz": lambda q: jnp.sum(jq.to_euler(q, "zyz") * jnp.array([1.0, -0.5, 0.25], q.dtype)),
     "to_matrix": lambda q: jnp.sum(jq.to_matrix(q) * jnp.arange(9.0, dtype=q.dtype).reshape(3, 3)),
     "rotate": lambda q: jnp.sum(jq.rotate(q, jnp.array([0.3, -1.0, 2.0], q.dtype))),
 }
@@ -91,3 +94,18 @@ def test_to_euler_rule_matches_central_differences_for_every_sequence(x64):
         numeric = np.stack([np.asarray(c) for c in cols], axis=-1)
         np.testing.assert_allclose(np.asarray(jac), numeric, rtol=1e-6, atol=1e-6, err_msg=seq)
         np.testing.assert_array_equal(np.asarray(fwd), np.asarray(jac), err_msg=seq)
+
+
+def test_to_euler_rule_is_finite_and_mode_consistent_at_lock_and_on_invalid_input(dtype):
+    # reverse mode multiplies each factor by a cotangent, 0 for the branches a select drops: a
+    # dropped factor that is inf or NaN (invalid input; 1/r at the lock) would make it NaN
+    f = lambda q: jq.to_euler(q, "xyz")  # noqa: E731
+    lock = jq.from_euler(jnp.array([0.3, np.pi / 2, 0.2], dtype), "xyz")  # second angle at +π/2
+    rows = {"lock": lock, "nan": jnp.array([np.nan, 0, 0, 0], dtype), "inf": jnp.array([np.inf, 0, 0, 0], dtype),
+            "zero": jnp.zeros(4, dtype)}
+    for name, q in rows.items():
+        rev, fwd = jax.jacrev(f)(q), jax.jacfwd(f)(q)
+        assert np.all(np.isfinite(np.asarray(rev))), name
+        np.testing.assert_array_equal(np.asarray(rev), np.asarray(fwd), err_msg=name)
+        if name != "lock":  # no angle: no derivative either
+            np.testing.assert_array_equal(np.asarray(rev), 0.0, err_msg=name)
