@@ -82,10 +82,28 @@ def time_floor(fn, *args, **kw):
     return run
 
 
+def memory_setting() -> str:
+    """The host's transparent-huge-page mode and `GLIBC_TUNABLES`: they decide what a large
+    temporary costs. XLA:CPU allocates a program's temporaries and outputs on every call; above
+    glibc's mmap threshold (at most 32 MiB) each call maps fresh pages and faults on each 4 KiB
+    page (~10⁴ faults, 15–20 ms, for a kernel of ~20 passes over 10⁶ float32 rows on this
+    project's VM). With `GLIBC_TUNABLES=glibc.malloc.hugetlb=1` (glibc ≥ 2.35; THP mode
+    `madvise` or `always`) glibc asks for huge pages and the faults all but vanish."""
+    import os
+
+    try:
+        with open("/sys/kernel/mm/transparent_hugepage/enabled") as f:
+            thp = f.read().split("[")[1].split("]")[0]
+    except (OSError, IndexError):
+        thp = "unknown"
+    return f"THP {thp}, GLIBC_TUNABLES={os.environ.get('GLIBC_TUNABLES', '(unset)')}"
+
+
 def machine() -> str:
     import os
 
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}, {platform.python_version()}"
+    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}, "
+            f"{platform.python_version()}, {memory_setting()}")
 
 
 def fmt_ms(seconds) -> str:
