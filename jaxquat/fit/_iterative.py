@@ -92,7 +92,7 @@ def _dense_solve(matvec, b, ridge=0.0, init=None):
     return psd_solve(jax.vmap(matvec)(eye) + ridge * eye, b)  # A is symmetric: rows = columns
 
 
-def _run_jaxopt(residual, y0, args, solver, tol, max_steps):
+def _run_jaxopt(residual, y0, args, solver, tol, max_steps, xtol):
     import warnings
 
     with warnings.catch_warnings():  # "JAXopt is no longer maintained" (DeprecationWarning)
@@ -109,7 +109,13 @@ def _run_jaxopt(residual, y0, args, solver, tol, max_steps):
     elif solver == "jaxopt-gauss-newton":
         opt = jaxopt.GaussNewton(residual_fun=lambda y, *a: residual(y, a), **common)
     else:
-        opt = jaxopt.LevenbergMarquardt(residual_fun=lambda y, *a: residual(y, a), solver=_dense_solve, **common)
+        # Madsen–Nielsen's test also stops on a step `≤ xtol (‖y‖ + xtol)`: on the gradient alone,
+        # 38 of 10⁴ float64 problems started 0.5 rad off ran all 100 steps, rejecting steps whose
+        # gain ½‖r‖² before and after was rounding noise (the gradient stalls at ~1e-10, the
+        # accept test's floor √(eps f H)) while damping doubled; the Newton polish then certified
+        # the answer, at 8x the batch's time
+        opt = jaxopt.LevenbergMarquardt(residual_fun=lambda y, *a: residual(y, a), solver=_dense_solve,
+                                        stop_criterion="madsen-nielsen", xtol=xtol, gtol=tol, **common)
     with jax.numpy_dtype_promotion("standard"):  # jaxopt itself mixes bool and float arrays
         y, state = opt.run(y0, *args)
     return y, state.error <= tol, state.iter_num
@@ -140,7 +146,9 @@ def _run(residual, y0, args, solver, rtol, atol, max_steps):
     if isinstance(solver, str) and solver.startswith("jaxopt"):
         # jaxopt's stopping measure is a gradient norm, not a step size: 100·atol reaches the
         # same 1e-10 rad as optimistix on the tests' problems without running to max_steps
-        return _run_jaxopt(residual, y0, args, solver, 100 * atol, max_steps)
+        # (a step test, for Levenberg–Marquardt: √atol, as the optimistix solvers' `_iteration_tol`;
+        # the Newton polish squares what is left)
+        return _run_jaxopt(residual, y0, args, solver, 100 * atol, max_steps, _iteration_tol(atol))
     return _run_optimistix(residual, y0, args, solver, rtol, atol, max_steps)
 
 
