@@ -443,3 +443,23 @@ def test_fits_run_in_every_calling_context():
     assert hess.shape == (12, 3, 12, 3) and np.all(np.isfinite(hess))
     traj = jq.fit.trajectory(jnp.linspace(0.0, 1.0, 3), jnp.linspace(0.0, 1.0, 12), src[0], tgt[0])
     assert np.all(np.isfinite(traj.keys))
+
+
+def test_jaxopt_levenberg_marquardt_stops_on_a_rounding_noise_plateau(x64):
+    # On the gradient test alone, jaxopt's Levenberg-Marquardt ran all max_steps on ~0.4 % of
+    # noisy float64 problems started 0.5 rad off: near the optimum the gain of a step is rounding
+    # noise, steps are rejected and the damping doubles while the gradient stays at ~1e-10.
+    # Madsen-Nielsen's step test stops it. (Before it, at least one of these 700 problems ran 100 steps.)
+    rng = np.random.default_rng(0)
+    b, m = 700, 100
+    q = rng.normal(size=(b, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    src = rng.normal(size=(b, m, 3))
+    tgt = np.asarray(jq.rotate(jnp.asarray(q)[:, None], jnp.asarray(src))) + rng.normal(size=(b, 1, 3))
+    tgt = tgt + 0.01 * rng.normal(size=src.shape)
+    closed = jq.fit.pose(src, tgt)
+    off = jq.multiply(jq.from_axis_angle(jnp.array([1.0, 1.0, 0.0]), 0.5), closed.quaternion)
+    res = jq.fit.pose(src, tgt, solver="jaxopt-levenberg-marquardt", init=off)
+    assert int(jnp.max(res.steps)) <= 10
+    assert bool(jnp.all(res.converged))
+    assert float(jnp.max(jq.angle_between(res.quaternion, closed.quaternion))) < 1e-10
