@@ -9,7 +9,7 @@ from . import _components as C
 from ._algebra import Quat
 from ._public import public
 from ._safe import rescale
-from ._shapes import prepare
+from ._shapes import in_float32_if_half, prepare
 
 
 def _perpendicular(u):
@@ -58,7 +58,10 @@ def from_two_vectors(u: ArrayLike, v: ArrayLike) -> Quat:
 
 
 def _shortest_arc(fn, u, v):
-    u, v = prepare(fn, u=(u, 3), v=(v, 3))
+    return in_float32_if_half(_arc_kernel, *prepare(fn, u=(u, 3), v=(v, 3)))
+
+
+def _arc_kernel(u, v):
     *cu, _ = rescale(*C.unstack(u))
     *cv, _ = rescale(*C.unstack(v))
     k = jnp.sqrt(C.sumsq(*cu) * C.sumsq(*cv))

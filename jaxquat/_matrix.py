@@ -15,7 +15,7 @@ from ._eig import top_eigh
 from ._procrustes import horn_matrix
 from ._public import public
 from ._safe import power_of_two_scale, rescale_split
-from ._shapes import prepare, quats
+from ._shapes import in_float32_if_half, prepare, quats
 
 Matrix = Float[Array, "*batch 3 3"]
 
@@ -221,7 +221,7 @@ def from_matrix(m: ArrayLike) -> Quat:
         >>> print(jq.from_matrix(jnp.diag(jnp.array([1.0, 1.0, -1.0]))))  # a reflection
         [nan nan nan nan]
     """
-    return _from_matrix(prepare("from_matrix", m=(m, (3, 3))))
+    return in_float32_if_half(_from_matrix, prepare("from_matrix", m=(m, (3, 3))))
 
 
 @jax.custom_jvp

@@ -31,7 +31,7 @@ from ._algebra import Quat
 from ._matrix import Matrix, _shepperd, nearest_quaternion, to_matrix
 from ._public import public
 from ._safe import rescale
-from ._shapes import prepare, quats
+from ._shapes import in_float32_if_half, prepare, quats
 
 Vec6 = Float[Array, "*batch 6"]
 Vec9 = Float[Array, "*batch 9"]
@@ -95,8 +95,9 @@ def from_6d(x: ArrayLike) -> Quat:
         >>> print(jq.from_6d([0.0, 1.0, 0.0, -1.0, 0.0, 0.0]).round(6))  # 90° about z
         [0.707107 0.       0.       0.707107]
     """
-    prepare("from_6d", x=(x, 6))
-    return _shepperd(matrix_from_6d(x))  # a rotation by construction: no projection needed
+    x = prepare("from_6d", x=(x, 6))
+    # a rotation by construction: no projection needed
+    return in_float32_if_half(lambda x: _shepperd(matrix_from_6d(x)), x)
 
 
 @public()
@@ -129,7 +130,7 @@ def from_9d(x: ArrayLike) -> Quat:
         [1. 0. 0. 0.]
     """
     x = prepare("from_9d", x=(x, 9))
-    return nearest_quaternion(x.reshape(x.shape[:-1] + (3, 3)))
+    return in_float32_if_half(lambda x: nearest_quaternion(x.reshape(x.shape[:-1] + (3, 3))), x)
 
 
 @public()

@@ -23,6 +23,23 @@ def float_dtype(*values) -> jnp.dtype:
     return dtype
 
 
+def in_float32_if_half(fn, *arrays):
+    """`fn(*arrays)`, computed in float32 and rounded back when the arrays are float16/bfloat16.
+
+    For kernels with a test relative to the dtype's eps (an antipodal switch, an orthogonality
+    test, an eigen-solver's tolerances, a lock test): at bfloat16's eps (2^-7) such a test sends
+    ordinary inputs down the wrong branch. `shortest_arc` took 3 % of random bfloat16 pairs for
+    antiparallel (`1 + u·v ≤ 8 eps`) and returned a half-turn about an arbitrary axis, up to 1 rad
+    off; `from_matrix` passed matrices 50 % off orthogonal as rotations (0.65 rad off the nearest
+    one). Other dtypes are passed through unchanged.
+    """
+    dtype = jnp.result_type(*arrays)
+    if not jnp.issubdtype(dtype, jnp.floating) or jnp.finfo(dtype).bits >= 32:
+        return fn(*arrays)
+    out = fn(*(jnp.asarray(a, jnp.float32) for a in arrays))
+    return jax.tree.map(lambda x: x.astype(dtype), out)
+
+
 def as_arrays(*values):
     """Array-likes as arrays, None and arrays as they are: for arguments crossing a jit boundary
     (`eqx.filter_jit` would make a Python list a static argument)."""

@@ -136,6 +136,39 @@ def test_to_euler_in_half_precision_round_trips(half):
         assert float(jnp.max(jq.angle_between(back, q.astype(jnp.float32)))) < 4 * float(jnp.finfo(half).eps)
 
 
+@pytest.mark.parametrize("half", [jnp.float16, jnp.bfloat16], ids=["float16", "bfloat16"])
+def test_eps_relative_branches_in_half_precision(half):
+    # Regression: tests relative to the dtype's eps sent ordinary half-precision inputs down the
+    # wrong branch. shortest_arc took 3 % of random bfloat16 pairs for antiparallel (1 + u·v ≤ 8
+    # eps) and returned a half-turn about an arbitrary axis (up to 1 rad off); from_matrix passed
+    # matrices 50 % off orthogonal as rotations (0.65 rad off the nearest one); from_9d and
+    # from_6d lost 5-7 eps. Now computed in float32 and rounded back. Oracles: SciPy in float64
+    # on the same rounded inputs.
+    rng = np.random.default_rng(9)
+    eps = float(jnp.finfo(half).eps)
+    rounded = lambda x: np.asarray(jnp.asarray(x, half), np.float64)  # noqa: E731
+    err = lambda q, ref: np.max(np.asarray(jq.angle_between(jnp.asarray(q, jnp.float32), jnp.asarray(ref, jnp.float32))))  # noqa: E731
+    u, v = rounded(rng.normal(size=(2000, 3))), rounded(rng.normal(size=(2000, 3)))
+    cross = np.cross(u, v)
+    angle = np.arccos(np.clip(np.sum(u * v, -1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1), -1, 1))
+    arc = from_scipy(Rotation.from_rotvec(cross / np.linalg.norm(cross, axis=-1, keepdims=True) * angle[:, None]))
+    out = jq.shortest_arc(jnp.asarray(u, half), jnp.asarray(v, half))
+    assert out.dtype == half
+    assert err(out, arc) < 2 * eps
+    m = rounded(np.asarray(scipy_rotation(random_quats(rng, 500)).as_matrix()) @ (np.eye(3) + 0.2 * rng.normal(size=(500, 3, 3))))
+    m = m[np.linalg.det(m) > 0.05]
+    nearest = from_scipy(Rotation.from_matrix(m))  # SciPy: the nearest rotation (polar factor)
+    assert err(jq.from_matrix(jnp.asarray(m, half)), nearest) < 2 * eps
+    assert err(jq.from_9d(jnp.asarray(m.reshape(-1, 9), half)), nearest) < 2 * eps
+    x6 = rounded(rng.normal(size=(500, 6)))
+    a, b = x6[:, :3], x6[:, 3:]
+    e1 = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    e2 = b - np.sum(e1 * b, -1, keepdims=True) * e1
+    e2 /= np.linalg.norm(e2, axis=-1, keepdims=True)
+    gram_schmidt = from_scipy(Rotation.from_matrix(np.stack([e1, e2, np.cross(e1, e2)], axis=-1)))
+    assert err(jq.from_6d(jnp.asarray(x6, half)), gram_schmidt) < 2 * eps
+
+
 def test_extreme_magnitudes_homogeneous_functions(dtype):
     s = magnitudes(dtype)[:, None]
     q = jnp.asarray(s[..., None] * Q, dtype)
