@@ -13,7 +13,7 @@ from . import _components as C
 from ._algebra import Quat, Vec3
 from ._public import public
 from ._safe import atan2_nonneg, rescale, rescale_with_scale, sin_cos, sqrt0, written_out
-from ._shapes import prepare, quats
+from ._shapes import in_float32_if_half, prepare, quats
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
 
@@ -98,13 +98,10 @@ def to_euler(q: ArrayLike, seq: str) -> Vec3:
         [0.1 0.2 0.3]
     """
     (i, j, k), extrinsic = _parse("to_euler", seq)
-    q = quats("to_euler", q=q)
-    if jnp.finfo(q.dtype).bits < 32:
-        # float16/bfloat16 in float32, rounded back: the gimbal-lock test is relative to the
-        # dtype's eps, and bfloat16's (8e-3) sent rows 0.1 rad from lock down the locked branch
-        # (a round trip off by 0.28 rad)
-        return _to_euler_rule(q.astype(jnp.float32), (i, j, k), extrinsic).astype(q.dtype)
-    return _to_euler_rule(q, (i, j, k), extrinsic)
+    # float16/bfloat16 in float32, rounded back: the gimbal-lock test is relative to the dtype's
+    # eps, and bfloat16's (8e-3) sent rows 0.1 rad from lock down the locked branch (a round trip
+    # off by 0.28 rad)
+    return in_float32_if_half(lambda q: _to_euler_rule(q, (i, j, k), extrinsic), quats("to_euler", q=q))
 
 
 def _layout(axes, extrinsic):
@@ -127,6 +124,18 @@ def _abcd(components, layout):
     return w - v[j], v[i] + v[k] * sign, v[j] + w, v[k] * sign - v[i]
 
 
+def _lock_tests(cd, ab):
+    """`(at_zero, at_pi, regular, valid)` from the rescaled norms `cd`, `ab`, for the kernel and its rule.
+
+    Gimbal lock within 10 eps of the second angle's 0 or π. `valid`: `a² + b² + c² + d²` is `‖q‖²`
+    (or 2‖q‖²), so it is False for the zero quaternion, NaN and inf components, which the atan2s
+    and the lock tests would otherwise turn into finite angles.
+    """
+    tiny = 10 * float(jnp.finfo(cd.dtype).eps) * (cd + ab)
+    at_zero, at_pi = cd <= tiny, ab <= tiny
+    return at_zero, at_pi, ~(at_zero | at_pi), (cd + ab > 0) & (cd + ab < jnp.inf)
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
 def _to_euler_rule(q, axes, extrinsic):
     return _to_euler(q, axes, extrinsic)
@@ -146,7 +155,7 @@ def _to_euler_jvp(axes, extrinsic, primals, tangents):
     `(a, b, c, d)` are written out once (`written_out`), so the four columns of the gradient
     read them instead of recomputing them from `q`. Autodiff through the kernel (the atan2 rules,
     square roots and selects) ran 26 passes over the rows: `to_euler(q, "xyz")`'s gradient took
-    4.8x its forward and 2.7x jaxlie's gradient; now 0.3x and 0.7x (interleaved, N = 1e6 float32).
+    4.8x its forward and 2.7x jaxlie's gradient; now ~0.5x and ~0.5-0.7x (N = 1e6 float32).
     The rule is plain `jnp`, so it is differentiated again for Hessians.
     """
     (q,), (dq,) = primals, tangents
@@ -159,10 +168,7 @@ def _to_euler_jvp(axes, extrinsic, primals, tangents):
     inv = lambda x: jnp.where(x == 0, jnp.zeros_like(x), 1.0 / jnp.where(x == 0, jnp.ones_like(x), x))  # noqa: E731
     i1, i2, i12 = inv(r1), inv(r2), 2.0 * inv(r1 + r2)
     k2, k1 = i12 * ab * inv(cd), i12 * cd * inv(ab)
-    tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
-    at_zero, at_pi = cd <= tiny, ab <= tiny
-    regular = ~(at_zero | at_pi)
-    valid = (cd + ab > 0) & (cd + ab < jnp.inf)
+    at_zero, at_pi, regular, valid = _lock_tests(cd, ab)
     # Factors the selects below drop are set to 0 here, so a zero cotangent never meets an inf or
     # NaN one in reverse mode (0 · inf = NaN): at the lock `1/r₁` of a subnormal r₁ overflows on
     # backends that keep subnormals, and invalid input (NaN, inf, zero) gives NaN factors.
@@ -203,9 +209,7 @@ def _to_euler(q, axes, extrinsic):
     cd, ab = sqrt0(nc * nc + nd * nd), sqrt0(na * na + nb * nb)
     second = 2.0 * _safe_atan2(cd, ab)  # both ≥ 0 (and both 0 only for zero or NaN input)
     half_sum, half_diff = _safe_atan2(b, a), _safe_atan2(d, c)
-    tiny = 10 * float(jnp.finfo(q.dtype).eps) * (cd + ab)
-    at_zero, at_pi = cd <= tiny, ab <= tiny
-    regular = ~(at_zero | at_pi)
+    at_zero, at_pi, regular, valid = _lock_tests(cd, ab)
     locked = jnp.where(at_zero, 2.0 * half_sum, 2.0 * half_diff * (-1.0 if extrinsic else 1.0))
     first = jnp.where(regular, half_sum - half_diff, locked if extrinsic else 0.0)
     third = jnp.where(regular, half_sum + half_diff, 0.0 if extrinsic else locked)
@@ -213,7 +217,4 @@ def _to_euler(q, axes, extrinsic):
         third, second = third * sign, second - jnp.pi / 2
     first, third = _wrap(first), _wrap(third)  # `second` is in range already (a wrap sent π to −π)
     out = (first, second, third) if extrinsic else (third, second, first)
-    # a² + b² + c² + d² is ‖q‖² (or 2‖q‖²): False for the zero quaternion and for NaN, which the
-    # atan2s and the lock tests above would otherwise turn into finite angles
-    valid = (cd + ab > 0) & (cd + ab < jnp.inf)  # inf components: NaN, not a finite wrong angle
     return C.stack(*(jnp.where(valid, x, jnp.nan) for x in out))

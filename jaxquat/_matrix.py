@@ -238,9 +238,8 @@ def _from_matrix_rule(m):
 
     # One sum over the scales, NaN iff a scale is NaN (the valid ones are finite, ±1/‖c‖ with
     # ‖c‖ ∈ [2, 4]): `all(~isnan(scale))` compiled to a pass writing a boolean array and a tree of
-    # three reduce-windows over it (from_matrix 6.6 -> 5.0 ms per 1e6 float32). A half-precision
-    # sum that overflows to +inf and -inf in two parts reads as NaN: the general branch then runs,
-    # which gives the same bits for every rotation (Shepperd, the same scale).
+    # three reduce-windows over it (5-20 % of from_matrix per 1e6 float32). No overflow: at most
+    # N/2 (half precision computes in float32, `from_matrix`).
     return lax.cond(~jnp.isnan(jnp.sum(scale)), _shepperd, general, m, scale)
 
 
