@@ -5,7 +5,7 @@ XLA:CPU's default fusion emitters compiled it in 0.7–3.3 s; its loop emitters
 (`xla_cpu_use_fusion_emitters=False`) compile the same program 23–36 % faster and run it 3–11 %
 faster in float32, level in float64 (B = 10⁴ problems, M = 100 and 1000, closed form and the
 optimistix solvers: `benchmarks/ab_fit_compile.py`, `benchmarks/results/fit_compile_cpu.md`).
-First calls of the optimistix fits fell from 2.9–4.2 s to 2.1–2.9 s. The option is per
+First calls of the optimistix fits fell from 2.9–4.2 s to 2.0–3.7 s. The option is per
 program, so only the fits' own programs get it, and only on the CPU backend; the primitives keep
 the default (the loop emitters ran rotate's gradient, angle_between and to_euler up to 2.5x
 slower).
@@ -22,16 +22,17 @@ import functools
 import equinox as eqx
 import jax
 
+try:  # private: whether no trace is active
+    from jax._src.core import trace_state_clean as _trace_state_clean
+except ImportError:  # a JAX without it: the default options, which are always valid
+    _trace_state_clean = None
+
 CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
 def _top_level() -> bool:
     """Whether this call runs outside every JAX transformation (no trace active)."""
-    try:
-        from jax._src.core import trace_state_clean
-    except ImportError:  # a JAX without it: the default options, which are always valid
-        return False
-    return trace_state_clean()
+    return _trace_state_clean is not None and _trace_state_clean()
 
 
 def fit_jit(fn):

@@ -109,7 +109,7 @@ def _run_jaxopt(residual, y0, args, solver, tol, max_steps, xtol):
     elif solver == "jaxopt-gauss-newton":
         opt = jaxopt.GaussNewton(residual_fun=lambda y, *a: residual(y, a), **common)
     else:
-        # Madsen–Nielsen's test also stops on a step `≤ xtol (‖y‖ + xtol)`: on the gradient alone,
+        # Madsen–Nielsen's test also stops on a step below about `xtol ‖y‖`: on the gradient alone,
         # 38 of 10⁴ float64 problems started 0.5 rad off ran all 100 steps, rejecting steps whose
         # gain ½‖r‖² before and after was rounding noise (the gradient stalls at ~1e-10, the
         # accept test's floor √(eps f H)) while damping doubled; the Newton polish then certified
