@@ -83,7 +83,11 @@ def _unit(q):
     """`q/‖q‖` at any magnitude: rescaled by a power of two first (`_safe.rescale`), so that
     squares neither overflow above ~1e19 nor underflow below ~1e-19 in float32. (`frexp` and
     `ldexp` did the same for the values, but the gradient through `ldexp` was 6 % off at
-    ‖q‖ = 2^120 and 0 at 2^124 in float32; `rescale`'s scale is a constant for autodiff.)"""
+    ‖q‖ = 2^120 and 0 at 2^124 in float32; `rescale`'s scale is a constant for autodiff.)
+    Neither `normalize` nor `C.unstack`/`C.stack` here: with either, a float32 gradient entry
+    that nears the smallest normal number at ‖q‖ = 2^116 was flushed to 0 (a different order of
+    the same products); this form keeps it
+    (`test_mean_is_scale_invariant_over_the_whole_float32_range`)."""
     *scaled, _ = rescale(*(q[..., i] for i in range(4)))
     scaled = jnp.stack(scaled, axis=-1)
     return scaled / jnp.sqrt(jnp.sum(scaled * scaled, axis=-1, keepdims=True))

@@ -309,12 +309,18 @@ def test_mean_is_scale_invariant_over_the_whole_float32_range():
     # gradients scale as 1/c wherever they stay well inside the normal range (through frexp and
     # ldexp they were 3e-6 off at 2^±110 and 6 % at 2^120; within ~2^4 of the range's ends the
     # gradient itself nears the smallest normal number and loses digits, as every function's)
-    near = jnp.asarray(0.3 * qs + [1.0, 0.0, 0.0, 0.0], jnp.float32)
+    # (own generator: with the module's shared one the data depended on which tests ran first, and
+    # at 2^116 some draws put a gradient entry below the smallest normal number, which XLA:CPU
+    # flushes to 0 by policy; such entries are left out below, every other one is checked)
+    near = jnp.asarray(0.3 * random_quats(np.random.default_rng(8), 7) + [1.0, 0.0, 0.0, 0.0], jnp.float32)
     grad = jax.jit(jax.grad(lambda x: jnp.sum(jq.mean(x) * jnp.array([0.1, 0.7, -0.4, 0.2]))))
     g1 = np.asarray(grad(near))
+    tiny = np.finfo(np.float32).tiny
     for k in (-110, -60, 60, 110, 116):  # components stay normal numbers
         c = np.float32(2.0**k)
-        assert_close(np.asarray(grad(near * c)) * c, g1, 2e-6 * np.abs(g1).max())
+        normal = np.abs(g1 / np.float64(c)) >= 16 * tiny  # the gradient's own entries stay normal
+        assert normal.mean() > 0.75  # (the w entries are small: the keys are near the identity)
+        assert_close((np.asarray(grad(near * c)) * c)[normal], g1[normal], 2e-6 * np.abs(g1).max())
 
 
 # --- item 6: interpolation --------------------------------------------------------------------
