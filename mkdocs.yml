@@ -22,6 +22,7 @@ nav:
       - Rigid poses: api/pose.md
       - Trajectory files: api/io.md
       - Trajectory metrics: api/metrics.md
+      - Host memory (CPU): api/host.md
   - Notebooks:
       - Quaternions: notebooks/01_quaternions.ipynb
       - Safe gradients: notebooks/02_safe_gradients.ipynb

@@ -6,16 +6,23 @@
 * The floor of an op is a fused elementwise XLA loop over the same bytes: it reads every element
   of the op's inputs once and writes as many elements as the op's outputs (`floor_fn`), timed in
   the same run as the op, so `op / floor` is a ratio measured under the same machine load.
+* `JAXQUAT_BENCH_ALLOCATOR=tuned` in the environment calls `jaxquat.tune_host_allocator()` when
+  the harness is imported (before any JAX computation), and `machine()` says so.
 """
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import jaxquat
+
+ALLOCATOR_TUNED = os.environ.get("JAXQUAT_BENCH_ALLOCATOR") == "tuned" and jaxquat.tune_host_allocator()
 
 
 def median_seconds(fn, *args, repeats=None, budget=1.0):
@@ -88,20 +95,18 @@ def memory_setting() -> str:
     glibc's mmap threshold (at most 32 MiB) each call maps fresh pages and faults on each 4 KiB
     page (~10⁴ faults, 15–20 ms, for a kernel of ~20 passes over 10⁶ float32 rows on this
     project's VM). With `GLIBC_TUNABLES=glibc.malloc.hugetlb=1` (glibc ≥ 2.35; THP mode
-    `madvise` or `always`) glibc asks for huge pages and the faults all but vanish."""
-    import os
-
+    `madvise` or `always`) glibc asks for huge pages and the faults all but vanish; with
+    `jaxquat.tune_host_allocator()` (`JAXQUAT_BENCH_ALLOCATOR=tuned`) it reuses freed memory."""
     try:
         with open("/sys/kernel/mm/transparent_hugepage/enabled") as f:
             thp = f.read().split("[")[1].split("]")[0]
     except (OSError, IndexError):
         thp = "unknown"
-    return f"THP {thp}, GLIBC_TUNABLES={os.environ.get('GLIBC_TUNABLES', '(unset)')}"
+    tuned = ", malloc tuned (jaxquat.tune_host_allocator)" if ALLOCATOR_TUNED else ""
+    return f"THP {thp}, GLIBC_TUNABLES={os.environ.get('GLIBC_TUNABLES', '(unset)')}{tuned}"
 
 
 def machine() -> str:
-    import os
-
     return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}, "
             f"{platform.python_version()}, {memory_setting()}")
 

@@ -36,6 +36,7 @@ from ._euler import to_euler as to_euler
 from ._explog import exp as exp
 from ._explog import log as log
 from ._explog import power as power
+from ._host import tune_host_allocator as tune_host_allocator
 from ._interpolate import angular_acceleration as angular_acceleration
 from ._interpolate import angular_velocity as angular_velocity
 from ._interpolate import interpolate as interpolate
