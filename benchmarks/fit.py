@@ -12,7 +12,8 @@ B independent problems of M points each (rotation + translation, noise 0.01). Th
    it is the optimum) and from a start 0.5 rad away (`init=`, where they really iterate):
    ms per call and the ratio to the closed form with the same outputs (the quaternion alone,
    and the whole `FitResult`), steps per problem (min/median/max: under `vmap` every problem
-   runs as many steps as the slowest) and ms per step, (call − closed) / max steps.
+   runs as many steps as the slowest) and ms per step, (call − closed) / max steps ("noise"
+   where the call timed below the closed form: the difference of two medians, not a cost).
 3. Compile time: the first call (trace + compile) of each fit and of `jax.grad` through a
    Levenberg–Marquardt fit. In one process, jaxquat's own jitted helpers (the Jacobi
    eigensolver) are traced once and reused; run `--compile-only` in a fresh process for
@@ -123,7 +124,7 @@ def iterative_rows(src, tgt, solvers, budget, closed_q_s):
             per_step = (run - closed_full_s) / max(int(steps.max()), 1)
             rows.append([solver, start, fmt_ms(run_q), f"{run_q / closed_q_s:.1f}", fmt_ms(run),
                          f"{run / closed_full_s:.1f}", f"{steps.min()}/{np.median(steps):g}/{steps.max()}",
-                         f"{per_step * 1e3:.2g}", f"{np.mean(np.asarray(res.converged)):.3f}", f"{diff:.1e}",
+                         f"{per_step * 1e3:.2g}" if per_step > 0 else "noise", f"{np.mean(np.asarray(res.converged)):.3f}", f"{diff:.1e}",
                          f"{compile_s:.1f}"])
     return rows, closed_full_s
 
