@@ -188,7 +188,7 @@ def _is_rotation(m):
     return (dev <= 64 * jnp.finfo(m.dtype).eps) & (_det(m) > 0)
 
 
-@public()
+@public(loop_emitters=True)  # the eigen-solver branch (see _compile)
 def from_matrix(m: ArrayLike) -> Quat:
     """Unit quaternion (canonical, `w ≥ 0`) of the rotation nearest to a 3×3 matrix, `(..., 4)`.
 

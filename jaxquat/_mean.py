@@ -17,7 +17,7 @@ def _check_weights(q, weights=None):
     check_nonnegative("mean", "weights", weights)  # concrete weights; traced negative ones give NaN
 
 
-@public(check=_check_weights)
+@public(check=_check_weights, loop_emitters=True)  # the eigen-solver (see _compile)
 def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
     """Weighted chordal mean of orientations `q` `(..., M, 4)` along axis −2, shape `(..., 4)`.
 

@@ -30,6 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import with_cpu_loop_emitters
+
 
 def _array_or_as_is(x):
     """A list (of numbers, or of arrays) becomes one array: traced, a list would be one scalar per entry."""
@@ -40,11 +42,19 @@ def _array_or_as_is(x):
     return np.asarray(x)
 
 
-def public(*, static: tuple[str, ...] = (), check: Callable | None = None):
-    """Decorator: calls of `fn` go through `jax.jit(fn, static_argnames=static)`, after `check`."""
+def public(*, static: tuple[str, ...] = (), check: Callable | None = None, loop_emitters: bool = False):
+    """Decorator: calls of `fn` go through `jax.jit(fn, static_argnames=static)`, after `check`.
+
+    `loop_emitters`: top-level calls on the CPU backend compile with XLA:CPU's loop emitters
+    (`_compile.with_cpu_loop_emitters`), for the eigen-solver's users, which compile in half the
+    time that way and run as fast.
+    """
 
     def wrap(fn):
-        jitted = jax.jit(fn, static_argnames=static)
+        if loop_emitters:
+            jitted = with_cpu_loop_emitters(fn, static_argnames=static)
+        else:
+            jitted = jax.jit(fn, static_argnames=static)
 
         @functools.wraps(fn)
         def call(*args, **kwargs):
@@ -54,6 +64,7 @@ def public(*, static: tuple[str, ...] = (), check: Callable | None = None):
             kwargs = {k: _array_or_as_is(v) for k, v in kwargs.items()}
             return jitted(*args, **kwargs)
 
+        call.jitted = jitted  # for tests
         return call
 
     return wrap

@@ -112,7 +112,7 @@ def to_6d(q: ArrayLike) -> Vec6:
     return matrix_to_6d(to_matrix(quats("to_6d", q=q)))
 
 
-@public()
+@public(loop_emitters=True)  # the eigen-solver (see _compile)
 def from_9d(x: ArrayLike) -> Quat:
     """Unit quaternion (`w ≥ 0`) of the rotation nearest to `M = x.reshape(..., 3, 3)`.
 
@@ -133,7 +133,7 @@ def from_9d(x: ArrayLike) -> Quat:
     return in_float32_if_half(lambda x: nearest_quaternion(x.reshape(x.shape[:-1] + (3, 3))), x)
 
 
-@public()
+@public(loop_emitters=True)
 def matrix_from_9d(x: ArrayLike) -> Matrix:
     """The rotation matrix nearest to `x.reshape(..., 3, 3)`, shape `(..., 3, 3)` (see `from_9d`).
 

@@ -109,3 +109,32 @@ def test_concrete_value_checks_still_raise_before_tracing():
         jq.mean(keys, jnp.array([1.0, -1.0, 1.0]))
     with pytest.raises(ValueError, match=r"jaxquat\.pose\.resample: `times` must be strictly increasing"):
         jq.pose.resample(jnp.array([0.0, 0.0]), jq.pose.identity(2), 0.5)
+
+
+def test_eigen_solver_users_compile_top_level_calls_with_loop_emitters_and_run_in_every_context():
+    # mean, from_matrix, from_9d, matrix_from_9d and pose.from_matrix compile top-level CPU calls
+    # with XLA:CPU's loop emitters (`jaxquat._compile`: half the compile time, the same speed);
+    # JAX refuses compiler options on a nested program, so under jit, vmap, grad and hessian the
+    # caller's program (and options) must be used, and every context must agree
+    rng = np.random.default_rng(11)
+    q = jnp.asarray(rng.normal(size=(5, 4)), jnp.float32)
+    m = 1.3 * jq.to_matrix(q) + jnp.asarray(0.01 * rng.normal(size=(5, 3, 3)), jnp.float32)  # off SO(3), det > 0
+    assert np.all(np.linalg.det(np.asarray(m)) > 0)
+    poses = jnp.zeros((5, 4, 4), jnp.float32).at[:, :3, :3].set(jq.to_matrix(q)).at[:, :3, 3].set(1.0).at[:, 3, 3].set(1.0)
+    cases = [(jq.mean, q), (jq.from_matrix, m), (jq.from_9d, m.reshape(5, 9)), (jq.matrix_from_9d, m.reshape(5, 9)),
+             (jq.pose.from_matrix, poses)]
+    for fn, x in cases:
+        variants = fn.jitted.variants
+        before = {k: v._cache_size() for k, v in variants.items()}
+        top = fn(x)
+        assert variants["cpu_loop_emitters"]._cache_size() == before["cpu_loop_emitters"] + 1, fn.__name__
+        np.testing.assert_allclose(jax.jit(fn)(x), top, atol=2e-6, err_msg=fn.__name__)
+        # the nested call went to the default variant (bound into the caller's program, so no
+        # executable of its own), not to the loop emitters (JAX would have refused the options)
+        assert variants["cpu_loop_emitters"]._cache_size() == before["cpu_loop_emitters"] + 1, fn.__name__
+        if fn is not jq.mean:
+            np.testing.assert_allclose(jax.vmap(fn)(x), top, atol=2e-6, err_msg=fn.__name__)
+        grad = jax.grad(lambda x, fn=fn: jnp.sum(fn(x)[..., 1]))(x)
+        assert np.all(np.isfinite(np.asarray(grad))) and np.any(np.asarray(grad) != 0), fn.__name__
+    hess = jax.hessian(lambda x: jq.from_matrix(x)[1])(m[0])
+    assert hess.shape == (3, 3, 3, 3) and np.all(np.isfinite(np.asarray(hess)))

@@ -250,7 +250,7 @@ def to_matrix(T: ArrayLike) -> Matrix4:
     return jnp.concatenate([top, bottom], axis=-2)
 
 
-@public()
+@public(loop_emitters=True)
 def from_matrix(m: ArrayLike) -> Pose:
     """Pose of a homogeneous matrix `(..., 4, 4)` (or its top `(..., 3, 4)` block), shape `(..., 7)`.
 
