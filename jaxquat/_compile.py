@@ -33,15 +33,32 @@ def _top_level() -> bool:
     return _trace_state_clean is not None and _trace_state_clean()
 
 
+_options_known = True  # until XLA says otherwise (a future XLA:CPU may drop the option)
+
+
+def _unknown_option(error: Exception) -> bool:
+    return "No such compile option" in str(error)
+
+
 def with_cpu_loop_emitters(fn, jit=jax.jit, **jit_kwargs):
-    """`jit(fn, **jit_kwargs)`, compiled with `CPU_COMPILER_OPTIONS` for top-level calls on the CPU backend."""
+    """`jit(fn, **jit_kwargs)`, compiled with `CPU_COMPILER_OPTIONS` for top-level calls on the CPU backend.
+
+    If XLA rejects the options as unknown, every later call takes the default options.
+    """
     on_cpu = jit(fn, compiler_options=CPU_COMPILER_OPTIONS, **jit_kwargs)
     default = jit(fn, **jit_kwargs)
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
-        top_level_cpu = _top_level() and jax.default_backend() == "cpu"
-        return (on_cpu if top_level_cpu else default)(*args, **kwargs)
+        global _options_known
+        if _options_known and _top_level() and jax.default_backend() == "cpu":
+            try:
+                return on_cpu(*args, **kwargs)
+            except jax.errors.JaxRuntimeError as error:
+                if not _unknown_option(error):
+                    raise
+                _options_known = False
+        return default(*args, **kwargs)
 
     call.variants = {"cpu_loop_emitters": on_cpu, "default": default}  # for tests
     return call

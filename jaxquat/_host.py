@@ -52,7 +52,8 @@ def tune_host_allocator() -> bool:
 
     Returns:
         True if glibc accepted every setting; False elsewhere (macOS, Windows, musl), where it
-        does nothing.
+        does nothing. With jemalloc or tcmalloc preloaded, glibc still accepts the settings,
+        but the preloaded allocator serves `malloc`: they then change nothing.
 
     Examples:
         At the top of a script (not run here: it would change the test process's allocator;
@@ -65,4 +66,5 @@ def tune_host_allocator() -> bool:
     libc = _glibc()
     if libc is None:
         return False
-    return all(libc.mallopt(param, value) == 1 for param, value in _SETTINGS)
+    accepted = [libc.mallopt(param, value) == 1 for param, value in _SETTINGS]  # every one, then the verdict
+    return all(accepted)

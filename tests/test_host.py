@@ -46,7 +46,8 @@ def _run(mode):
 def test_tuned_allocator_stops_the_per_call_page_faults_and_changes_no_result():
     tuned = _run("tuned")
     assert tuned["tuned"] is True
-    assert tuned["temp"] > 64 * 2**20  # above glibc's largest mmap threshold (32 MiB), twice
+    if tuned["temp"] <= 64 * 2**20:  # XLA fused the program tighter: not the case this tests
+        pytest.skip(f"to_euler's temporaries are {tuned['temp']} bytes, not above 2 x 32 MiB")
     # 4 KiB pages of 80 MiB of temporaries alone would be ~2·10⁴ faults per call; reused memory
     # takes none (measured: 0-100 per call, the rest of the process)
     assert tuned["faults"] < 1000, tuned
@@ -58,9 +59,13 @@ def test_default_allocator_is_untouched_by_importing_jaxquat():
     # jaxquat never changes the allocator by itself: without the call, the program's
     # temporaries are mapped afresh (unless the host's transparent huge pages are "always",
     # which makes each fault cover 2 MiB)
-    with open("/sys/kernel/mm/transparent_hugepage/enabled") as f:
-        if "[always]" in f.read():
-            pytest.skip("THP always: few faults either way")
+    try:
+        with open("/sys/kernel/mm/transparent_hugepage/enabled") as f:
+            thp = f.read()
+    except OSError:
+        pytest.skip("no transparent-huge-page setting to read")
+    if "[always]" in thp:
+        pytest.skip("THP always: few faults either way")
     default = _run("default")
     assert default["tuned"] is None and default["faults"] > 1000, default
 

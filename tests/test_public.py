@@ -111,6 +111,7 @@ def test_concrete_value_checks_still_raise_before_tracing():
         jq.pose.resample(jnp.array([0.0, 0.0]), jq.pose.identity(2), 0.5)
 
 
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the options are XLA:CPU's")
 def test_eigen_solver_users_compile_top_level_calls_with_loop_emitters_and_run_in_every_context():
     # mean, from_matrix, from_9d, matrix_from_9d and pose.from_matrix compile top-level CPU calls
     # with XLA:CPU's loop emitters (`jaxquat._compile`: half the compile time, the same speed);
@@ -129,12 +130,25 @@ def test_eigen_solver_users_compile_top_level_calls_with_loop_emitters_and_run_i
         top = fn(x)
         assert variants["cpu_loop_emitters"]._cache_size() == before["cpu_loop_emitters"] + 1, fn.__name__
         np.testing.assert_allclose(jax.jit(fn)(x), top, atol=2e-6, err_msg=fn.__name__)
-        # the nested call went to the default variant (bound into the caller's program, so no
-        # executable of its own), not to the loop emitters (JAX would have refused the options)
-        assert variants["cpu_loop_emitters"]._cache_size() == before["cpu_loop_emitters"] + 1, fn.__name__
+        # nested, the call is the default variant, bound into the caller's program without options
+        (eqn,) = jax.make_jaxpr(fn)(x).jaxpr.eqns
+        assert eqn.params["compiler_options_kvs"] == (), fn.__name__
         if fn is not jq.mean:
             np.testing.assert_allclose(jax.vmap(fn)(x), top, atol=2e-6, err_msg=fn.__name__)
         grad = jax.grad(lambda x, fn=fn: jnp.sum(fn(x)[..., 1]))(x)
         assert np.all(np.isfinite(np.asarray(grad))) and np.any(np.asarray(grad) != 0), fn.__name__
     hess = jax.hessian(lambda x: jq.from_matrix(x)[1])(m[0])
     assert hess.shape == (3, 3, 3, 3) and np.all(np.isfinite(np.asarray(hess)))
+
+
+def test_an_xla_without_the_loop_emitter_option_falls_back_to_the_default_options(monkeypatch):
+    # a future XLA:CPU may drop `xla_cpu_use_fusion_emitters`: XLA then rejects the option at
+    # compile time, and every top-level call must go on with the default options
+    from jaxquat import _compile
+
+    monkeypatch.setattr(_compile, "CPU_COMPILER_OPTIONS", {"xla_cpu_no_such_option_here": False})
+    monkeypatch.setattr(_compile, "_options_known", True)
+    double = _compile.with_cpu_loop_emitters(lambda x: 2.0 * x)
+    assert float(double(jnp.float32(1.5))) == 3.0
+    assert _compile._options_known is False
+    assert float(double(jnp.float32(2.0))) == 4.0
