@@ -14,7 +14,10 @@ from jaxquat._host import _glibc
 
 # A program with ~80 MiB of temporaries and 23 MiB of output (to_euler at 2·10⁶ float32 rows),
 # called as a loop would (each output alive while the next call runs) until glibc's heap has
-# grown to fit the pattern (~10 calls), then its minor page faults per call counted over five.
+# grown to fit the pattern (~10 calls), then its minor page faults per call counted over eight
+# windows of three calls, the quietest window reported: on a loaded host the order in which a
+# call's buffers are freed varies, and the heap may grow once more (one window in four, under
+# two busy processes on 2 cores), while by default every window faults on every fresh page.
 _SCRIPT = """
 import json, resource, sys
 import jaxquat as jq
@@ -26,11 +29,14 @@ temp = f.lower(q).compile().memory_analysis().temp_size_in_bytes
 first = np.asarray(f(q))
 for _ in range(15):
     out = jax.block_until_ready(f(q))
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(5):
-    out = jax.block_until_ready(f(q))
-faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 5
-print(json.dumps(dict(tuned=tuned, faults=faults, temp=temp, same=bool(np.array_equal(first, np.asarray(out), equal_nan=True)))))
+windows = []
+for _ in range(8):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(3):
+        out = jax.block_until_ready(f(q))
+    windows.append((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 3)
+same = bool(np.array_equal(first, np.asarray(out), equal_nan=True))
+print(json.dumps(dict(tuned=tuned, faults=min(windows), windows=windows, temp=temp, same=same)))
 """
 
 
@@ -67,7 +73,7 @@ def test_default_allocator_is_untouched_by_importing_jaxquat():
     if "[always]" in thp:
         pytest.skip("THP always: few faults either way")
     default = _run("default")
-    assert default["tuned"] is None and default["faults"] > 1000, default
+    assert default["tuned"] is None and default["faults"] > 1000, default  # even the quietest window
 
 
 def test_elsewhere_it_does_nothing_and_says_so(monkeypatch):
