@@ -47,7 +47,8 @@ def tune_host_allocator() -> bool:
     The cost is memory. Freed memory stays with the process, and the heap grows until the
     pattern of a loop's calls fits in it: a loop calling `to_euler` on 2·10⁶ rows (107 MB per
     call) settled after ~10 calls at 950 MiB resident, against 450 MiB by default, and took no
-    page fault after that. jemalloc or tcmalloc (`LD_PRELOAD`), which ML frameworks recommend on
+    page fault after that (on a loaded host the heap now and then grows once more: the order in
+    which a call's buffers are freed varies). jemalloc or tcmalloc (`LD_PRELOAD`), which ML frameworks recommend on
     CPU for the same reason, are the alternative.
 
     Returns:
