@@ -3,9 +3,9 @@
     python benchmarks/ab_fit_compile.py [--dtype float32] [--solvers closed,levenberg-marquardt]
 
 Each `fit.pose` program (B = 10⁴ problems, M = 100 and 1000 points) is traced and lowered once,
-then compiled twice, with the default options and with `jaxquat.fit._compile.CPU_COMPILER_OPTIONS`;
+then compiled twice, with the default options and with `jaxquat._compile.CPU_COMPILER_OPTIONS`;
 the two executables run alternately and the minimum of 7 runs of each is shown, beside each
-compile time. This is the measurement behind `fit._compile` (issue #11, compile time).
+compile time. This is the measurement behind `jaxquat._compile` (issue #11, compile time).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def main():
     if a.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
     import jaxquat as jq
-    from jaxquat.fit._compile import CPU_COMPILER_OPTIONS
+    from jaxquat._compile import CPU_COMPILER_OPTIONS
 
     rng = np.random.default_rng(1)
 

@@ -443,10 +443,10 @@ def test_similarity_fit_gradient_is_exact_at_any_coordinate_scale(dtype, scale):
 
 
 def test_fits_run_in_every_calling_context():
-    # top-level fits compile with XLA:CPU's loop emitters (`fit._compile`), and JAX refuses
+    # top-level fits compile with XLA:CPU's loop emitters (`jaxquat._compile`), and JAX refuses
     # compiler options on a nested program (a ValueError under jit, grad or hessian): each context
     # must take the caller's options, run, and agree with the top-level call
-    from jaxquat.fit import _compile
+    from jaxquat import _compile
 
     rng = np.random.default_rng(5)
     src, tgt, _ = _problem(rng, b=(3,), m=12, noise=0.01)
