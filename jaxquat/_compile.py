@@ -1,4 +1,4 @@
-"""Per-program XLA:CPU compiler options for top-level calls: the loop emitters, for large programs.
+"""Per-program XLA:CPU compiler options for top-level calls: the loop emitters, for large programs and small calls.
 
 XLA:CPU's default fusion emitters compile large programs slowly. Its loop emitters
 (`xla_cpu_use_fusion_emitters=False`) compile a fit's program (an eigen-solver, optimistix's
@@ -6,8 +6,15 @@ loop, the Newton polish) 23–36 % faster and run it as fast or 3–11 % faster
 (`benchmarks/ab_fit_compile.py`), and the eigen-solver's other users likewise: `mean` compiles
 1.11 -> 0.46 s, `from_9d` 1.15 -> 0.64 s, `from_matrix` off SO(3) 1.52 -> 0.95 s, each running
 as fast or faster at 10⁶ rows (a fresh process each, 2-core host). Small elementwise kernels
-run slower with them (rotate's gradient, `angle_between`, `to_euler`, `log` up to 2.5×), so only
-those programs take them, and only on the CPU backend.
+run slower with them at large batches (rotate's gradient, `angle_between`, `to_euler`, `log` up to
+2.5× at 10⁶ rows), so the other public functions take them only for small top-level calls
+(`small_call`: every array ≤ `SMALL_CALL_SIZE` elements), where compiling is the whole cost of a
+first call and the kernels run as fast. First eager calls at 10³ rows, a fresh process each,
+medians of three, default options -> loop emitters: slerp 0.77 -> 0.57 s, power 0.77 -> 0.71 s,
+to_euler 0.58 -> 0.48 s, angle_between 0.50 -> 0.33 s, exp 0.54 -> 0.29 s, log 0.44 -> 0.40 s,
+from_euler 0.49 -> 0.32 s, to_rotvec 0.33 -> 0.26 s (2-core host, 2026-12-24, about half as fast
+as the host of the README's earlier numbers). The price is the choice itself, made on every
+top-level call: 5–12 µs on a ~25 µs eager dispatch. Only on the CPU backend.
 
 JAX accepts compiler options only on a top-level program: under a user's `jit`, `grad` or
 `hessian` (a `ValueError` there) the function is part of the caller's program and compiles with
@@ -27,6 +34,30 @@ except ImportError:  # a JAX without it: the default options, which are always v
 
 CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
+# A call is small at or below this many elements in every array argument (1024 quaternions).
+# Measured per call at 1024 quaternions, loop emitters against the default: log 260 vs 331 µs,
+# to_euler 211 vs 225, slerp 208 vs 268, angle_between 222 vs 263, power 326 vs 368 (level within
+# the noise); at 4096 quaternions the loop emitters ran 15-40 % slower (2-core host, 2026-12-24).
+SMALL_CALL_SIZE = 2**12
+
+
+def small_call(args, kwargs) -> bool:
+    """Whether every array among the call's arguments has at most `SMALL_CALL_SIZE` elements.
+
+    Arguments are read one by one (a `tree_leaves` of the whole call cost 12 µs per call, most of
+    an eager dispatch); only a container argument is flattened.
+    """
+    for x in (*args, *kwargs.values()) if kwargs else args:
+        size = getattr(x, "size", None)
+        if size is None:
+            if x is None or isinstance(x, (bool, int, float, complex, str)):
+                continue
+            if any(getattr(leaf, "size", 1) > SMALL_CALL_SIZE for leaf in jax.tree_util.tree_leaves(x)):
+                return False
+        elif size > SMALL_CALL_SIZE:
+            return False
+    return True
+
 
 def _top_level() -> bool:
     """Whether this call runs outside every JAX transformation (no trace active)."""
@@ -40,10 +71,11 @@ def _unknown_option(error: Exception) -> bool:
     return "No such compile option" in str(error)
 
 
-def with_cpu_loop_emitters(fn, jit=jax.jit, **jit_kwargs):
+def with_cpu_loop_emitters(fn, jit=jax.jit, when=None, **jit_kwargs):
     """`jit(fn, **jit_kwargs)`, compiled with `CPU_COMPILER_OPTIONS` for top-level calls on the CPU backend.
 
-    If XLA rejects the options as unknown, every later call takes the default options.
+    `when(args, kwargs)`, if given, must also hold (e.g. `small_call`). If XLA rejects the options
+    as unknown, every later call takes the default options.
     """
     on_cpu = jit(fn, compiler_options=CPU_COMPILER_OPTIONS, **jit_kwargs)
     default = jit(fn, **jit_kwargs)
@@ -51,7 +83,8 @@ def with_cpu_loop_emitters(fn, jit=jax.jit, **jit_kwargs):
     @functools.wraps(fn)
     def call(*args, **kwargs):
         global _options_known
-        if _options_known and _top_level() and jax.default_backend() == "cpu":
+        if (_options_known and _top_level() and (when is None or when(args, kwargs))
+                and jax.default_backend() == "cpu"):
             try:
                 return on_cpu(*args, **kwargs)
             except jax.errors.JaxRuntimeError as error:

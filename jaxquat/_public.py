@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._compile import with_cpu_loop_emitters
+from ._compile import small_call, with_cpu_loop_emitters
 
 
 def _array_or_as_is(x):
@@ -45,16 +45,14 @@ def _array_or_as_is(x):
 def public(*, static: tuple[str, ...] = (), check: Callable | None = None, loop_emitters: bool = False):
     """Decorator: calls of `fn` go through `jax.jit(fn, static_argnames=static)`, after `check`.
 
-    `loop_emitters`: top-level calls on the CPU backend compile with XLA:CPU's loop emitters
-    (`_compile.with_cpu_loop_emitters`), for the eigen-solver's users, which compile in half the
-    time that way and run as fast.
+    Top-level calls on the CPU backend compile with XLA:CPU's loop emitters
+    (`_compile.with_cpu_loop_emitters`): with `loop_emitters`, always (the eigen-solver's users,
+    which compile in half the time that way and run as fast); otherwise when the call is small
+    (`_compile.small_call`), where compile time is all a first call costs.
     """
 
     def wrap(fn):
-        if loop_emitters:
-            jitted = with_cpu_loop_emitters(fn, static_argnames=static)
-        else:
-            jitted = jax.jit(fn, static_argnames=static)
+        jitted = with_cpu_loop_emitters(fn, when=None if loop_emitters else small_call, static_argnames=static)
 
         @functools.wraps(fn)
         def call(*args, **kwargs):

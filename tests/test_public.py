@@ -89,7 +89,9 @@ def test_an_eager_gradient_compiles_a_few_programs_not_one_per_op():
 @pytest.mark.compiled_rounding
 def test_eager_equals_traced_and_gradients_flow():
     x = jnp.asarray(np.linspace(-1, 1, 18).reshape(3, 6))
-    np.testing.assert_array_equal(np.asarray(jq.pose.exp(x)), np.asarray(jax.jit(jq.pose.exp)(x)))
+    # a small eager call compiles with the loop emitters, a nested one with the caller's options:
+    # the same to rounding (`_compile.small_call`)
+    np.testing.assert_allclose(np.asarray(jq.pose.exp(x)), np.asarray(jax.jit(jq.pose.exp)(x)), rtol=1e-6, atol=1e-7)
     g = jax.grad(lambda x: jnp.sum(jq.pose.exp(x)))(x)
     assert np.all(np.isfinite(np.asarray(g)))
 
@@ -152,3 +154,27 @@ def test_an_xla_without_the_loop_emitter_option_falls_back_to_the_default_option
     assert float(double(jnp.float32(1.5))) == 3.0
     assert _compile._options_known is False
     assert float(double(jnp.float32(2.0))) == 4.0
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the options are XLA:CPU's")
+def test_small_top_level_calls_take_the_loop_emitters_and_large_ones_the_default():
+    # the other public functions compile small top-level calls with the loop emitters (a first
+    # call is all compile time) and large ones with the default options (faster kernels)
+    from jaxquat import _compile
+
+    rng = np.random.default_rng(12)
+    limit = _compile.SMALL_CALL_SIZE // 4  # quaternions per array at the limit
+    for n, variant in ((7, "cpu_loop_emitters"), (limit, "cpu_loop_emitters"), (limit + 1, "default")):
+        q0, q1 = (jnp.asarray(rng.normal(size=(n, 4)), jnp.float32) for _ in range(2))
+        variants = jq.slerp.jitted.variants
+        before = {k: v._cache_size() for k, v in variants.items()}
+        top = jq.slerp(q0, q1, 0.3)
+        after = {k: v._cache_size() for k, v in variants.items()}
+        assert after == {k: before[k] + (k == variant) for k in before}, n
+        # the two programs agree to rounding (they need not be bit-identical)
+        np.testing.assert_allclose(jax.jit(jq.slerp)(q0, q1, 0.3), top, rtol=0, atol=4e-7)
+    # a static option and a Python scalar count as one element each; nested calls: no options
+    assert _compile.small_call((np.zeros((limit, 4)), "xyz", 0.5), {})
+    assert not _compile.small_call((np.zeros(3),), {"points": np.zeros((limit + 1, 4))})
+    (eqn,) = jax.make_jaxpr(jq.to_euler, static_argnums=1)(jnp.ones((3, 4)), "xyz").jaxpr.eqns
+    assert eqn.params["compiler_options_kvs"] == ()
