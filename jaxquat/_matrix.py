@@ -142,7 +142,8 @@ def _polar_jvp(q, m, dm):
     where `m` is singular), in components. On a rotation `P = I` and `ω = ½ vee(Uᵀ dm − dmᵀ U)`.
     `from_matrix`'s derivative rule: it replaced autodiff of Shepperd after two Newton–Schulz
     steps (batched 3×3 products), and of the eigen-solver off SO(3); the gradient ran ~57x the
-    forward. Exact at every order (it is differentiated again for Hessians).
+    forward. Exact at every order (it is differentiated again for Hessians); `_rotation_jvp` is
+    its form at `P = I`, exact to second order.
     """
     scale, _ = power_of_two_scale(jnp.max(jnp.abs(m), axis=(-2, -1)))  # ω is invariant to it
     u = C.matrix_entries(*C.unstack(q))
@@ -209,7 +210,9 @@ def from_matrix(m: ArrayLike) -> Quat:
     A batch whose matrices are all rotations runs only Shepperd's method (a `lax.cond` on the
     whole batch); otherwise the eigen-solver runs on the batch. Gradients are those of the
     nearest-rotation map everywhere (on rotations too: Shepperd's own derivative off SO(3)
-    differs), finite wherever the output is.
+    differs), finite wherever the output is: `_polar_jvp`, a 3×3 solve per matrix, and on a
+    batch of rotations `_rotation_jvp`, where the polar factor's `P = I` makes the solve `½ I`
+    (jax.grad 1e6 float32 rotations 43–54 -> 25–27 ms under `tune_host_allocator`, same host).
 
     Examples:
         >>> import jaxquat as jq, jax.numpy as jnp
@@ -224,37 +227,100 @@ def from_matrix(m: ArrayLike) -> Quat:
     return in_float32_if_half(_from_matrix, prepare("from_matrix", m=(m, (3, 3))))
 
 
-@jax.custom_jvp
 def _from_matrix_rule(m):
     # One pass over the matrices computes Shepperd's per-row scale and the orthogonality test,
     # folded into it as NaN; the batch test then reads only the scales, and the fast branch
     # multiplies the chosen candidate by them (a separate test pass cost as much as Shepperd).
-    scale = lax.stop_gradient(_shepperd_scale(m, _is_rotation(m)))
-
-    def general(m, scale):
-        ok = ~jnp.isnan(scale)
-        q = jnp.where(ok[..., None], _shepperd(m, jnp.where(ok, scale, 1.0)), nearest_quaternion(m))
-        return jnp.where((_det(_rescaled(m)[0]) > 0)[..., None], q, jnp.nan)  # det(1e-30 R) underflows
-
     # One sum over the scales, NaN iff a scale is NaN (the valid ones are finite, ±1/‖c‖ with
     # ‖c‖ ∈ [2, 4]): `all(~isnan(scale))` compiled to a pass writing a boolean array and a tree of
     # three reduce-windows over it (5-20 % of from_matrix per 1e6 float32). No overflow: at most
     # N/2 (half precision computes in float32, `from_matrix`).
-    return lax.cond(~jnp.isnan(jnp.sum(scale)), _shepperd, general, m, scale)
+    scale = lax.stop_gradient(_shepperd_scale(m, _is_rotation(m)))
+    return lax.cond(~jnp.isnan(jnp.sum(scale)), _quat_of_rotations, _quat_of_matrices, m, scale)
 
 
-@_from_matrix_rule.defjvp
-def _from_matrix_jvp(primals, tangents):
-    # Both branches return the polar factor's quaternion, so one rule serves both, and the
-    # `lax.cond` is never differentiated: its linearisation carried every residual of the
-    # eigen-solver branch (~80 arrays per matrix, written as zeros on the Shepperd branch).
+# Each branch of the batch test is a `custom_jvp` of its own, so the `lax.cond` is differentiated
+# only through the branches' rules: linearising the eigen-solver carried ~80 arrays per matrix
+# (written as zeros on the Shepperd branch). Both rules are the polar factor's derivative; on a
+# batch of rotations `P = I`, so its rule skips the 3×3 solve (`_rotation_jvp`).
+
+
+@jax.custom_jvp
+def _quat_of_rotations(m, scale):
+    return _shepperd(m, scale)
+
+
+@_quat_of_rotations.defjvp
+def _quat_of_rotations_jvp(primals, tangents):
+    (m, scale), (dm, _) = primals, tangents
+    q = _quat_of_rotations(m, scale)
+    return q, _recomputed(_rotation_jvp)(q, m, dm)
+
+
+@jax.custom_jvp
+def _quat_of_matrices(m, scale):
+    ok = ~jnp.isnan(scale)
+    q = jnp.where(ok[..., None], _shepperd(m, jnp.where(ok, scale, 1.0)), nearest_quaternion(m))
+    return jnp.where((_det(_rescaled(m)[0]) > 0)[..., None], q, jnp.nan)  # det(1e-30 R) underflows
+
+
+@_quat_of_matrices.defjvp
+def _quat_of_matrices_jvp(primals, tangents):
     # Where the output is NaN (det <= 0) the tangent is 0, from a finite stand-in for q, so a
     # zero cotangent there stays 0 in reverse mode.
-    (m,), (dm,) = primals, tangents
-    q = _from_matrix_rule(m)
+    (m, scale), (dm, _) = primals, tangents
+    q = _quat_of_matrices(m, scale)
+    return q, _recomputed(_defined_polar_jvp)(q, m, dm)
+
+
+def _defined_polar_jvp(q, m, dm):
     defined = jnp.all(jnp.isfinite(q), axis=-1, keepdims=True)
     stand_in = jnp.where(defined, q, jnp.asarray([1.0, 0.0, 0.0, 0.0], q.dtype))
-    return q, jnp.where(defined, _polar_jvp(stand_in, m, dm), 0.0)
+    return jnp.where(defined, _polar_jvp(stand_in, m, dm), 0.0)
+
+
+def _recomputed(tangent_rule):
+    """The rule with nothing saved for reverse mode but its inputs (`q`, `m`): a residual of a
+    `lax.cond` branch is written out by the forward pass, each branch's slots (zeros on the branch
+    not taken), and the rules' factors were 24 arrays per matrix."""
+    return jax.checkpoint(tangent_rule, policy=jax.checkpoint_policies.nothing_saveable, prevent_cse=False)
+
+
+def _rotation_jvp(q, m, dm):
+    """`_polar_jvp` on rotations: `P = I`, so `(tr P · I − P)⁻¹ = ½ I` and `ω = ½ vee(Uᵀ dm − dmᵀ U)`.
+
+    A second derivative needs that inverse's derivative, `−¼ (tr dP · I − dP)`: `½ I − ¼ (tr δ · I − δ)`
+    with `δ = _zero_polar_residue(q, m)`, whose value is 0 (XLA folds the constant: the gradient
+    reads only `q` and the cotangent) and whose tangent is `dP = d sym(Uᵀ m)`. Exact to second
+    order (third derivatives would need the inverse's second-order term).
+    """
+    u = C.matrix_entries(*C.unstack(q))
+    dmc = C.tangent_components(dm.reshape(*dm.shape[:-2], 9))
+    b = [[sum(u[k][i] * dmc[3 * k + j] for k in range(3)) for j in range(3)] for i in range(3)]  # Uᵀ dm
+    delta = _zero_polar_residue(q, m)
+    trace = delta[0][0] + delta[1][1] + delta[2][2]
+    g_inv = [[(0.5 - 0.25 * trace if i == j else 0.0) + 0.25 * delta[i][j] for j in range(3)] for i in range(3)]
+    a = [b[2][1] - b[1][2], b[0][2] - b[2][0], b[1][0] - b[0][1]]
+    omega = [sum(g_inv[i][j] * a[j] for j in range(3)) for i in range(3)]
+    return 0.5 * C.stack(*C.hamilton(C.unstack(q), (0.0, *omega)))
+
+
+def _sym_ut_m(q, m):
+    u = C.matrix_entries(*C.unstack(q))
+    p = [[sum(u[k][i] * m[..., k, j] for k in range(3)) for j in range(3)] for i in range(3)]  # Uᵀ m
+    return [[0.5 * (p[i][j] + p[j][i]) for j in range(3)] for i in range(3)]
+
+
+@jax.custom_jvp
+def _zero_polar_residue(q, m):
+    """`sym(Uᵀ m) − I` taken as exactly 0 (on a rotation it is O(eps)), with its true tangent."""
+    zero = jnp.zeros(q.shape[:-1], q.dtype)
+    return [[zero] * 3 for _ in range(3)]
+
+
+@_zero_polar_residue.defjvp
+def _zero_polar_residue_jvp(primals, tangents):
+    return _zero_polar_residue(*primals), jax.jvp(_sym_ut_m, primals, tangents)[1]
 
 
 _from_matrix = jax.jit(_from_matrix_rule)
