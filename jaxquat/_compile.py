@@ -19,6 +19,9 @@ top-level call: 5–12 µs on a ~25 µs eager dispatch. Only on the CPU backend.
 JAX accepts compiler options only on a top-level program: under a user's `jit`, `grad` or
 `hessian` (a `ValueError` there) the function is part of the caller's program and compiles with
 the caller's options, so the options are given only to calls made outside every transformation.
+
+Small calls of the programs that compile slowly (the eigen-solver's users and the fits) also skip
+LLVM's optimisations (`CPU_QUICK_COMPILE_OPTIONS`, measured beside it).
 """
 
 from __future__ import annotations
@@ -33,6 +36,22 @@ except ImportError:  # a JAX without it: the default options, which are always v
     _trace_state_clean = None
 
 CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+# Small calls of the programs that are slow to compile (the eigen-solver's users, the fits) also
+# skip LLVM's optimisations: the test suite's settings (conftest.py), under which every result of
+# the suite is checked. Compile time, loop emitters -> these, 16 problems x 30 points, float32:
+# fit.pose Levenberg-Marquardt 2.35 -> 0.90 s, dogleg 2.18 -> 0.83, Gauss-Newton 1.50 -> 0.70,
+# BFGS 1.73 -> 0.91, jaxopt Gauss-Newton 3.39 -> 1.20, jaxopt L-BFGS 5.47 -> 3.33, the closed form
+# 0.65 -> 0.27; from_matrix at 10^3 rows 0.77 -> 0.24 s, mean 0.25 -> 0.16 s. The fits then run
+# 0.1-0.2 ms slower per call (0.20 -> 0.36 ms for LM), from_matrix 30 -> 107 µs, the same steps and
+# answers to float32 rounding. At 10^4 x 100 the LM program ran 8x slower (20 -> 165 ms), why only
+# small calls take them. The other primitives save 0.03-0.09 s of a 0.1-0.2 s compile and would
+# run 30-130 µs slower per call: they keep `CPU_COMPILER_OPTIONS` (2-core host, 2026-12-24).
+CPU_QUICK_COMPILE_OPTIONS = {
+    **CPU_COMPILER_OPTIONS,
+    "xla_backend_optimization_level": 0,
+    "xla_llvm_disable_expensive_passes": True,
+}
 
 # A call is small at or below this many elements in every array argument (1024 quaternions).
 # Measured per call at 1024 quaternions, loop emitters against the default: log 260 vs 331 µs,
@@ -71,27 +90,39 @@ def _unknown_option(error: Exception) -> bool:
     return "No such compile option" in str(error)
 
 
-def with_cpu_loop_emitters(fn, jit=jax.jit, when=None, **jit_kwargs):
+def with_cpu_loop_emitters(fn, jit=jax.jit, when=None, quick_when=None, **jit_kwargs):
     """`jit(fn, **jit_kwargs)`, compiled with `CPU_COMPILER_OPTIONS` for top-level calls on the CPU backend.
 
-    `when(args, kwargs)`, if given, must also hold (e.g. `small_call`). If XLA rejects the options
-    as unknown, every later call takes the default options.
+    `when(args, kwargs)`, if given, must also hold (e.g. `small_call`). Calls for which
+    `quick_when(args, kwargs)` holds compile with `CPU_QUICK_COMPILE_OPTIONS` instead. If XLA
+    rejects the options as unknown, every later call takes the default options.
     """
-    on_cpu = jit(fn, compiler_options=CPU_COMPILER_OPTIONS, **jit_kwargs)
-    default = jit(fn, **jit_kwargs)
+    variants = {
+        "cpu_loop_emitters": jit(fn, compiler_options=CPU_COMPILER_OPTIONS, **jit_kwargs),
+        "cpu_quick_compile": jit(fn, compiler_options=CPU_QUICK_COMPILE_OPTIONS, **jit_kwargs),
+        "default": jit(fn, **jit_kwargs),
+    }
+
+    def choose(*args, **kwargs) -> str:
+        """The name of the variant that this call takes."""
+        if not (_options_known and _top_level() and jax.default_backend() == "cpu"):
+            return "default"
+        if quick_when is not None and quick_when(args, kwargs):
+            return "cpu_quick_compile"
+        return "cpu_loop_emitters" if when is None or when(args, kwargs) else "default"
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
         global _options_known
-        if (_options_known and _top_level() and (when is None or when(args, kwargs))
-                and jax.default_backend() == "cpu"):
+        chosen = choose(*args, **kwargs)
+        if chosen != "default":
             try:
-                return on_cpu(*args, **kwargs)
+                return variants[chosen](*args, **kwargs)
             except jax.errors.JaxRuntimeError as error:
                 if not _unknown_option(error):
                     raise
                 _options_known = False
-        return default(*args, **kwargs)
+        return variants["default"](*args, **kwargs)
 
-    call.variants = {"cpu_loop_emitters": on_cpu, "default": default}  # for tests
+    call.variants, call.choose = variants, choose  # for tests
     return call

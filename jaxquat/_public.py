@@ -47,12 +47,17 @@ def public(*, static: tuple[str, ...] = (), check: Callable | None = None, loop_
 
     Top-level calls on the CPU backend compile with XLA:CPU's loop emitters
     (`_compile.with_cpu_loop_emitters`): with `loop_emitters`, always (the eigen-solver's users,
-    which compile in half the time that way and run as fast); otherwise when the call is small
-    (`_compile.small_call`), where compile time is all a first call costs.
+    which compile in half the time that way and run as fast), and small calls also without LLVM's
+    optimisations (`_compile.CPU_QUICK_COMPILE_OPTIONS`: from_matrix compiles 0.77 -> 0.24 s at
+    10³ rows); otherwise when the call is small (`_compile.small_call`), where compile time is all
+    a first call costs.
     """
 
     def wrap(fn):
-        jitted = with_cpu_loop_emitters(fn, when=None if loop_emitters else small_call, static_argnames=static)
+        if loop_emitters:  # small calls also skip LLVM's optimisations (`_compile.CPU_QUICK_COMPILE_OPTIONS`)
+            jitted = with_cpu_loop_emitters(fn, quick_when=small_call, static_argnames=static)
+        else:
+            jitted = with_cpu_loop_emitters(fn, when=small_call, static_argnames=static)
 
         @functools.wraps(fn)
         def call(*args, **kwargs):

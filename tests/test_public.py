@@ -129,8 +129,9 @@ def test_eigen_solver_users_compile_top_level_calls_with_loop_emitters_and_run_i
     for fn, x in cases:
         variants = fn.jitted.variants
         before = {k: v._cache_size() for k, v in variants.items()}
-        top = fn(x)
-        assert variants["cpu_loop_emitters"]._cache_size() == before["cpu_loop_emitters"] + 1, fn.__name__
+        top = fn(x)  # small: without LLVM's optimisations too (`_compile.CPU_QUICK_COMPILE_OPTIONS`)
+        after = {k: v._cache_size() for k, v in variants.items()}
+        assert after == {k: before[k] + (k == "cpu_quick_compile") for k in before}, fn.__name__
         np.testing.assert_allclose(jax.jit(fn)(x), top, atol=2e-6, err_msg=fn.__name__)
         # nested, the call is the default variant, bound into the caller's program without options
         (eqn,) = jax.make_jaxpr(fn)(x).jaxpr.eqns
@@ -141,6 +142,41 @@ def test_eigen_solver_users_compile_top_level_calls_with_loop_emitters_and_run_i
         assert np.all(np.isfinite(np.asarray(grad))) and np.any(np.asarray(grad) != 0), fn.__name__
     hess = jax.hessian(lambda x: jq.from_matrix(x)[1])(m[0])
     assert hess.shape == (3, 3, 3, 3) and np.all(np.isfinite(np.asarray(hess)))
+    # above the small-call limit, the loop emitters with LLVM's optimisations; the two agree
+    from jaxquat import _compile
+
+    n = _compile.SMALL_CALL_SIZE // 9 + 1
+    big = 1.3 * jq.to_matrix(jnp.asarray(rng.normal(size=(n, 4)), jnp.float32))
+    assert jq.from_matrix.jitted.choose(big) == "cpu_loop_emitters"
+    assert jq.from_matrix.jitted.choose(big[: n - 1]) == "cpu_quick_compile"
+    np.testing.assert_allclose(jq.from_matrix(big)[: n - 1], jq.from_matrix(big[: n - 1]), rtol=0, atol=4e-7)
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the options are XLA:CPU's")
+def test_small_top_level_fits_compile_quickly_and_agree_with_the_optimised_program():
+    # a small fit's first call is all compile time: it skips LLVM's optimisations
+    # (`_compile.CPU_QUICK_COMPILE_OPTIONS`); large fits keep them (the LM program ran 8x slower
+    # without); nested calls take the caller's options. All give the same fit to rounding.
+    from jaxquat import _compile
+    from jaxquat.fit._api import _fit_jit
+
+    rng = np.random.default_rng(13)
+    m = _compile.SMALL_CALL_SIZE // (3 * 8)  # points per problem at the limit, for 8 problems
+    src = jnp.asarray(rng.normal(size=(9, m, 3)), jnp.float32)
+    q = jq.random(jax.random.key(3), (9,))
+    tgt = jq.rotate(q[:, None], src) + jnp.asarray(0.01 * rng.normal(size=src.shape), jnp.float32)
+    kw = dict(translation=True, scale=False, solver="levenberg-marquardt", loss=None, loss_scale=1.0, irls_steps=10,
+              init=None, max_steps=100, rtol=None, atol=None, covariance=False, residuals=False, throw=False)
+    w = jnp.ones(src.shape[:-1], jnp.float32)
+    assert _fit_jit.choose("pose", src[:8], tgt[:8], w[:8], **kw) == "cpu_quick_compile"
+    assert _fit_jit.choose("pose", src, tgt, w, **kw) == "cpu_loop_emitters"
+    small = jq.fit.pose(src[:8], tgt[:8], solver="levenberg-marquardt")
+    large = jq.fit.pose(src, tgt, solver="levenberg-marquardt")
+    nested = jax.jit(lambda a, b: jq.fit.pose(a, b, solver="levenberg-marquardt"))(src[:8], tgt[:8])
+    for other in (large, nested):
+        assert float(jnp.max(jq.angle_between(small.quaternion, other.quaternion[:8]))) < 1e-6
+        np.testing.assert_array_equal(small.steps, other.steps[:8])
+    assert bool(jnp.all(small.converged)) and float(jnp.max(jq.angle_between(small.quaternion, q[:8]))) < 1e-2
 
 
 def test_an_xla_without_the_loop_emitter_option_falls_back_to_the_default_options(monkeypatch):
@@ -170,7 +206,7 @@ def test_small_top_level_calls_take_the_loop_emitters_and_large_ones_the_default
         before = {k: v._cache_size() for k, v in variants.items()}
         top = jq.slerp(q0, q1, 0.3)
         after = {k: v._cache_size() for k, v in variants.items()}
-        assert after == {k: before[k] + (k == variant) for k in before}, n
+        assert after == {k: before[k] + (k == variant) for k in before}, n  # never the quick one
         # the two programs agree to rounding (they need not be bit-identical)
         np.testing.assert_allclose(jax.jit(jq.slerp)(q0, q1, 0.3), top, rtol=0, atol=4e-7)
     # a static option and a Python scalar count as one element each; nested calls: no options
