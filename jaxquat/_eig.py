@@ -202,6 +202,28 @@ def psd_cholesky(a):
                      axis=-2)
 
 
+def no_negative_curvature(a):
+    """Per matrix: whether symmetric `a` `(..., n, n)` has no eigenvalue below `−√eps ‖a‖_F`.
+
+    True for a positive semi-definite `a` up to rounding (a singular one included, and the zero
+    matrix), False where `a` has a clearly negative eigenvalue (at a saddle or a maximum of the
+    function whose Hessian it is) or NaN entries. The semi-definite Cholesky (`_psd_pivots`) of
+    `a + μ I`, `μ = √eps ‖a‖_F`, keeps every pivot exactly when its smallest eigenvalue is above
+    its rounding level (`n eps tr`, far below `μ` for n ≤ 4). Unrolled like `psd_cholesky`: no
+    LAPACK call, so it partitions along a sharded batch.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from jaxquat._eig import no_negative_curvature
+        >>> print(no_negative_curvature(jnp.array([[[1.0, 0.0], [0.0, 0.0]], [[1.0, 0.0], [0.0, -0.5]]])))
+        [ True False]
+    """
+    n = a.shape[-1]
+    mu = jnp.sqrt(jnp.finfo(a.dtype).eps) * jnp.sqrt(jnp.sum(a * a, axis=(-2, -1)))
+    _, kept = _psd_pivots(a + mu[..., None, None] * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape))
+    return functools.reduce(jnp.logical_and, kept) | (mu == 0)
+
+
 def psd_solve(a, r):
     """A solution `x` of `a x = r` for symmetric positive semi-definite `a` `(..., n, n)`, `r` `(..., n)`.
 

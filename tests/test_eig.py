@@ -63,3 +63,24 @@ def test_spd_solve_matches_lapack(dtype, condition):
     eps = float(jnp.finfo(dtype).eps)
     err = np.linalg.norm(x - expected, axis=-1) / np.linalg.norm(expected, axis=-1)
     assert np.all(err <= 50 * eps * condition), np.max(err) / (eps * condition)
+
+
+@pytest.mark.parametrize("n", [3, 4])
+def test_no_negative_curvature_matches_the_eigenvalues(n):
+    # True for positive semi-definite matrices up to rounding (singular ones and 0 included), False
+    # with an eigenvalue clearly below 0 (`fit`'s test that a solver did not stop at a saddle)
+    from jaxquat._eig import no_negative_curvature
+
+    rng = np.random.default_rng(30 + n)
+    basis = np.linalg.qr(rng.normal(size=(200, n, n)))[0]
+    lam = rng.uniform(0.1, 10.0, size=(200, n))
+    lam[50:100, 0] = 0.0  # singular
+    rest = np.linalg.norm(lam[:, 1:], axis=-1)
+    lam[100:150, 0] = -1e-9 * rest[100:150]  # negative at rounding level
+    lam[150:, 0] = -rng.uniform(1e-2, 1.0, size=50) * rest[150:]  # indefinite, far above float32 rounding
+    a = np.einsum("bij,bj,bkj->bik", basis, lam, basis)
+    got = np.asarray(no_negative_curvature(jnp.asarray(a)))
+    expected = np.linalg.eigvalsh(a)[:, 0] >= -1e-6 * np.linalg.norm(a, axis=(-2, -1))
+    assert expected[:150].all() and not expected[150:].any()
+    np.testing.assert_array_equal(got, expected)
+    assert bool(no_negative_curvature(jnp.zeros((n, n)))) and not bool(no_negative_curvature(jnp.full((n, n), jnp.nan)))

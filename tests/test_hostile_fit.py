@@ -239,6 +239,33 @@ def test_nan_data_with_an_init_is_nan_not_the_init(solver):
         assert converged[k] and float(jq.angle_between(q[k], Q_TRUE)) < 0.05
 
 
+@pytest.mark.parametrize("solver, scale", [("bfgs", False), ("jaxopt-lbfgs", False), ("bfgs", True)])
+def test_a_fit_stopped_away_from_the_minimum_is_never_converged(solver, scale):
+    # Started 3.1 rad from the optimum, these minimisers sometimes meet their own stopping tests
+    # far from it: where the objective's Hessian has a negative eigenvalue, or, fitting a scale,
+    # after collapsing to s = 0 (the best positive scale for a rotation over 90° off), where
+    # H = 0. Regression: the fallback meant for degenerate data (H singular: the solver's own
+    # test) took every H that was not positive definite and reported such answers converged
+    # (float32, 4000 problems: 9 for BFGS, 145 for jaxopt L-BFGS; with a scale, 2198 of 3000
+    # for BFGS). The closed form is the global optimum here.
+    rng = np.random.default_rng(21)
+    src = jnp.asarray(rng.normal(size=(400, 20, 3)), jnp.float32)
+    q = jq.random(jax.random.key(21), (400,))
+    tgt = jq.rotate(q[:, None], src) + jnp.asarray(0.01 * rng.normal(size=src.shape), jnp.float32)
+    fit = functools.partial(jq.fit.pose, scale=True) if scale else jq.fit.rotation
+    if scale:
+        tgt = 1.7 * tgt + 0.5
+    closed = fit(src, tgt)
+    axis = jnp.asarray(rng.normal(size=(400, 3)), jnp.float32)
+    init = jq.multiply(jq.from_rotvec(3.1 * axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)), closed.quaternion)
+    res = fit(src, tgt, solver=solver, init=init)
+    off = np.asarray(jq.angle_between(res.quaternion, closed.quaternion)) > 1e-3
+    converged = np.asarray(res.converged)
+    assert off.any() and converged.any()  # both cases arise in this batch
+    assert not np.any(converged & off), np.flatnonzero(converged & off)
+    assert not np.any(np.asarray(res.degenerate))
+
+
 def test_zero_points_and_covariance():
     # Regressions: fit.rotation on (0, 3) points raised IndexError; covariance=True raised
     # ZeroDivisionError.

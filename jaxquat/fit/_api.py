@@ -147,9 +147,9 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
         poisoned = ~jnp.all(jnp.isfinite(q), axis=-1)
         q = init
     if iterative and loss is None:  # least squares: the compressed problem, from the moments
-        one = lambda m, q, s: _iterative.solve_compressed(  # noqa: E731
-            m, q, s, scale=scale, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
-        q, s, converged, steps = _batched(one, source, m, q, s)
+        one = lambda m, q, s, d: _iterative.solve_compressed(  # noqa: E731
+            m, q, s, d, scale=scale, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
+        q, s, converged, steps = _batched(one, source, m, q, s, degenerate)
         q = jnp.where(q[..., :1] < 0, -q, q)
         t = _closed.translation_of(q, s, m) if translation else t
     elif iterative:
@@ -234,7 +234,9 @@ _COMMON_DOC = """
             squares: optimistix solvers iterate to √tol (a trust region cannot verify smaller
             steps on ½‖r‖²) and the Newton step finishes; `converged` then means the Newton
             step at the answer is ≤ atol (H positive definite), or, for degenerate data, that
-            the solver met its test.
+            the solver met its test and H has no negative curvature (an answer away from the
+            optimum, e.g. a scale fit collapsed to s = 0 from a start over 90° off, is never
+            converged).
         covariance: also return the tangent-space covariance (see `FitResult`).
         residuals: also return the `(..., M, 3)` residual vectors.
         throw: raise (via `eqx.error_if`) if any problem is degenerate or unconverged. Under

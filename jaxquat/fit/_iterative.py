@@ -15,7 +15,7 @@ import jax.scipy.linalg
 import optimistix as optx
 
 from .._algebra import multiply
-from .._eig import psd_cholesky, psd_factor_solve, psd_solve
+from .._eig import no_negative_curvature, psd_cholesky, psd_factor_solve, psd_solve
 from .._matrix import to_matrix
 from .._rotvec import from_rotvec
 from . import _closed, _robust
@@ -267,9 +267,9 @@ def _derivatives(q, s, m, scale):
 
 
 def _newton(q, s, m, scale):
-    """The Newton step `−H⁻¹g` on f (`_derivatives`) at `(q, s)`, and whether H is positive definite."""
+    """The Newton step `−H⁻¹g` on f (`_derivatives`) at `(q, s)`, whether H is positive definite, and H."""
     g, h, _ = _derivatives(q, s, m, scale)
-    return -psd_solve(h, g), jnp.all(jnp.diagonal(psd_cholesky(h)) > 0)
+    return -psd_solve(h, g), jnp.all(jnp.diagonal(psd_cholesky(h)) > 0), h
 
 
 def _stationary_at(q, s, m, scale, atol):
@@ -282,7 +282,7 @@ def _stationary_at(q, s, m, scale, atol):
     the solvers ran 2 steps, where the Newton step was 1e-7 rad). Some solvers (optimistix BFGS)
     never declare success when started exactly at the optimum.
     """
-    step, definite = _newton(q, s, m, scale)
+    step, definite, _ = _newton(q, s, m, scale)
     return definite & (jnp.max(jnp.abs(step)) <= atol)
 
 
@@ -298,7 +298,7 @@ def _polish(q, s, m, scale, converged, tol):
     Newton step may go anywhere); the derivative is there either way (correct at the optimum
     only, like any implicit derivative).
     """
-    step, definite = _newton(q, s, m, scale)
+    step, definite, _ = _newton(q, s, m, scale)
     step = _derivative_step(step, definite, tol, converged)
     return _chart_quat(step[:3], q), s * jnp.exp(step[3]) if scale else s
 
@@ -319,20 +319,21 @@ def _iteration_tol(tol):
     return tol ** 0.5 if tol < 1 else tol
 
 
-def solve_compressed(m, q0, s0, *, scale, solver, rtol, atol, max_steps):
+def solve_compressed(m, q0, s0, degenerate, *, scale, solver, rtol, atol, max_steps):
     """One problem from its moments `m` (no batch axes): returns (q, s, converged, steps).
 
     One solve from `q0` (the closed form, the optimum, or the user's `init`) at the iteration
     tolerance `_iteration_tol`, then the Newton polish (`_polish`). `converged`: the polished
-    answer is stationary to `atol` (`_stationary_at`; where H is singular, the solver met its test).
+    answer is stationary to `atol` (`_stationary_at`); for `degenerate` data (the closed form's
+    flag: H is singular at every answer), the solver met its test where H has no negative curvature.
     """
     dtype = q0.dtype
     if jax.config.jax_enable_x64 and dtype != jnp.float64:
         # optimistix 0.1.0 builds Levenberg–Marquardt's damping in float64 whenever x64 is on,
         # which breaks its linear solve for float32 data: solve in float64, return float32.
         up = lambda x: None if x is None else jnp.asarray(x, jnp.float64)  # noqa: E731
-        q, s, converged, steps = solve_compressed(jax.tree.map(up, m), up(q0), up(s0), scale=scale, solver=solver,
-                                                  rtol=rtol, atol=atol, max_steps=max_steps)
+        q, s, converged, steps = solve_compressed(jax.tree.map(up, m), up(q0), up(s0), degenerate, scale=scale,
+                                                  solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
         return q.astype(dtype), s.astype(dtype), converged, steps
     low, x = jax.lax.stop_gradient(psd_factor_solve(m.caa, m.cab))  # constants to the solver; see _polish
     fixed = jax.lax.stop_gradient(m)
@@ -353,9 +354,14 @@ def solve_compressed(m, q0, s0, *, scale, solver, rtol, atol, max_steps):
     q, s = _chart_quat(y[:3], q), s * jnp.exp(y[3]) if scale else s
     q, s = _polish(q, s, m, scale, ok, _iteration_tol(atol))
     # the answer is certified where it is stationary to atol; degenerate data (H singular, never
-    # "stationary") fall back on the solver's own test
-    step, definite = _newton(*jax.lax.stop_gradient((q, s)), fixed, scale)
-    converged = (definite & (jnp.max(jnp.abs(step)) <= atol)) | (ok & ~definite)
+    # "stationary") fall back on the solver's own test where H has no negative curvature. That
+    # fallback once took every H that was not positive definite: started 3.1 rad off, optimistix
+    # BFGS and jaxopt L-BFGS met their own tests 1.6-2.8 rad from the optimum, where H had an
+    # eigenvalue of -0.2 to -4 times its largest (9 and 145 of 4000 float32 problems reported
+    # converged), and scale fits collapsed to s = 0, where H = 0 (780 of 3000 float64 problems)
+    step, definite, h = _newton(*jax.lax.stop_gradient((q, s)), fixed, scale)
+    fallback = ok & degenerate & ~definite & no_negative_curvature(h)
+    converged = (definite & (jnp.max(jnp.abs(step)) <= atol)) | fallback
     return q, s, converged, steps
 
 
