@@ -147,14 +147,30 @@ def _polar_jvp(q, m, dm):
     """
     scale, _ = power_of_two_scale(jnp.max(jnp.abs(m), axis=(-2, -1)))  # ω is invariant to it
     u = C.matrix_entries(*C.unstack(q))
-    mc = [[m[..., i, j] * scale for j in range(3)] for i in range(3)]
-    dmc = [c * scale for c in C.tangent_components(dm.reshape(*dm.shape[:-2], 9))]
-    b = [[sum(u[k][i] * dmc[3 * k + j] for k in range(3)) for j in range(3)] for i in range(3)]  # Uᵀ dm
-    p = [[sum(u[k][i] * mc[k][j] for k in range(3)) for j in range(3)] for i in range(3)]  # Uᵀ m
-    sym = [[0.5 * (p[i][j] + p[j][i]) for j in range(3)] for i in range(3)]
+    sym = _sym(_ut_times(u, [[m[..., i, j] * scale for j in range(3)] for i in range(3)]))  # sym(Uᵀ m)
     trace = sym[0][0] + sym[1][1] + sym[2][2]
     g = [[(trace if i == j else 0.0) - sym[i][j] for j in range(3)] for i in range(3)]
-    g_inv = _symmetric_inverse(g)
+    return _spin_tangent(q, _ut_times(u, _tangent_entries(dm, scale)), _symmetric_inverse(g))
+
+
+def _ut_times(u, x):
+    """`Uᵀ x` for 3×3 nested lists of entries (`u[k][i]` = U_ki)."""
+    return [[sum(u[k][i] * x[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+
+def _sym(p):
+    return [[0.5 * (p[i][j] + p[j][i]) for j in range(3)] for i in range(3)]
+
+
+def _tangent_entries(dm, scale=None):
+    """`dm`'s entries as nested lists, split by `C.tangent_components` (row-major cotangents)."""
+    c = C.tangent_components(dm.reshape(*dm.shape[:-2], 9))
+    c = c if scale is None else [x * scale for x in c]
+    return [c[3 * k: 3 * k + 3] for k in range(3)]
+
+
+def _spin_tangent(q, b, g_inv):
+    """`½ q [0, ω]` with `ω = g⁻¹ vee(b − bᵀ)`, `b = Uᵀ dm` (the polar rules' common end)."""
     a = [b[2][1] - b[1][2], b[0][2] - b[2][0], b[1][0] - b[0][1]]
     omega = [sum(g_inv[i][j] * a[j] for j in range(3)) for i in range(3)]
     return 0.5 * C.stack(*C.hamilton(C.unstack(q), (0.0, *omega)))
@@ -294,21 +310,15 @@ def _rotation_jvp(q, m, dm):
     reads only `q` and the cotangent) and whose tangent is `dP = d sym(Uᵀ m)`. Exact to second
     order (third derivatives would need the inverse's second-order term).
     """
-    u = C.matrix_entries(*C.unstack(q))
-    dmc = C.tangent_components(dm.reshape(*dm.shape[:-2], 9))
-    b = [[sum(u[k][i] * dmc[3 * k + j] for k in range(3)) for j in range(3)] for i in range(3)]  # Uᵀ dm
     delta = _zero_polar_residue(q, m)
     trace = delta[0][0] + delta[1][1] + delta[2][2]
     g_inv = [[(0.5 - 0.25 * trace if i == j else 0.0) + 0.25 * delta[i][j] for j in range(3)] for i in range(3)]
-    a = [b[2][1] - b[1][2], b[0][2] - b[2][0], b[1][0] - b[0][1]]
-    omega = [sum(g_inv[i][j] * a[j] for j in range(3)) for i in range(3)]
-    return 0.5 * C.stack(*C.hamilton(C.unstack(q), (0.0, *omega)))
+    return _spin_tangent(q, _ut_times(C.matrix_entries(*C.unstack(q)), _tangent_entries(dm)), g_inv)
 
 
 def _sym_ut_m(q, m):
     u = C.matrix_entries(*C.unstack(q))
-    p = [[sum(u[k][i] * m[..., k, j] for k in range(3)) for j in range(3)] for i in range(3)]  # Uᵀ m
-    return [[0.5 * (p[i][j] + p[j][i]) for j in range(3)] for i in range(3)]
+    return _sym(_ut_times(u, [[m[..., k, j] for j in range(3)] for k in range(3)]))
 
 
 @jax.custom_jvp

@@ -77,6 +77,22 @@ def test_from_matrix_derivatives_equal_the_eigen_solvers_on_and_off_so3(x64):
         assert_close(h_mine, h_eig, 1e-10)
 
 
+def test_from_matrix_gradient_under_vmap_takes_each_rows_branch(x64):
+    # Each branch of from_matrix's batch test (all rotations: Shepperd; otherwise the eigen-solver)
+    # has its own derivative rule; under vmap the test is per row and both branches run as a
+    # select. Rows of each kind, extreme scales and a reflection: the vmapped gradients must equal
+    # the row-by-row ones, be finite wherever the output is, and be 0 on the NaN (det < 0) row.
+    rng = np.random.default_rng(8)
+    m = jq.to_matrix(jnp.asarray(random_quats(rng, 6)))
+    m = m.at[1].multiply(1e30).at[2].multiply(1e-30).at[3].add(0.05).at[4].multiply(-1.0)
+    f = lambda m: jnp.nansum(jq.from_matrix(m) @ jnp.arange(1.0, 5.0))  # noqa: E731
+    vmapped = np.asarray(jax.vmap(jax.grad(f))(m))
+    rows = np.stack([np.asarray(jax.grad(f)(x)) for x in m])
+    assert np.all(np.isfinite(vmapped)) and np.all(vmapped[4] == 0)
+    assert_close(vmapped, rows, 1e-12)
+    assert_close(np.asarray(jax.grad(f)(m)), rows, 1e-12)  # the whole batch: the eigen-solver's rule
+
+
 def test_from_matrix_gradient_is_finite_beside_a_reflection_masked_out(x64):
     # a det <= 0 row gives NaN, and a zero cotangent there must not turn into 0 · NaN
     m = jnp.stack([jq.to_matrix(jq.from_axis_angle(jnp.array([0.0, 0.6, 0.8]), 0.4)), jnp.diag(jnp.array([1.0, 1.0, -1.0]))])
