@@ -88,10 +88,16 @@ def test_an_eager_gradient_compiles_a_few_programs_not_one_per_op():
 
 @pytest.mark.compiled_rounding
 def test_eager_equals_traced_and_gradients_flow():
+    from jaxquat._compile import CPU_COMPILER_OPTIONS
+
     x = jnp.asarray(np.linspace(-1, 1, 18).reshape(3, 6))
-    # a small eager call compiles with the loop emitters, a nested one with the caller's options:
-    # the same to rounding (`_compile.small_call`)
-    np.testing.assert_allclose(np.asarray(jq.pose.exp(x)), np.asarray(jax.jit(jq.pose.exp)(x)), rtol=1e-6, atol=1e-7)
+    # a small eager call compiles with the loop emitters (`_compile.small_call`): bit for bit the
+    # program a user's jit with those options gives; with the caller's default options, the same
+    # to rounding
+    eager = np.asarray(jq.pose.exp(x))
+    options = {"compiler_options": CPU_COMPILER_OPTIONS} if jax.default_backend() == "cpu" else {}
+    np.testing.assert_array_equal(eager, np.asarray(jax.jit(jq.pose.exp, **options)(x)))
+    np.testing.assert_allclose(eager, np.asarray(jax.jit(jq.pose.exp)(x)), rtol=1e-6, atol=1e-7)
     g = jax.grad(lambda x: jnp.sum(jq.pose.exp(x)))(x)
     assert np.all(np.isfinite(np.asarray(g)))
 
