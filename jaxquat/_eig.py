@@ -203,14 +203,16 @@ def psd_cholesky(a):
 
 
 def no_negative_curvature(a):
-    """Per matrix: whether symmetric `a` `(..., n, n)` has no eigenvalue below `−√eps ‖a‖_F`.
+    """Per matrix: whether symmetric `a` `(..., n, n)` has no eigenvalue below `−μ`, `μ = n √eps max |aᵢⱼ|`.
 
     True for a positive semi-definite `a` up to rounding (a singular one included, and the zero
     matrix), False where `a` has a clearly negative eigenvalue (at a saddle or a maximum of the
-    function whose Hessian it is) or NaN entries. The semi-definite Cholesky (`_psd_pivots`) of
-    `a + μ I`, `μ = √eps ‖a‖_F`, keeps every pivot exactly when its smallest eigenvalue is above
-    its rounding level (`n eps tr`, far below `μ` for n ≤ 4). Unrolled like `psd_cholesky`: no
-    LAPACK call, so it partitions along a sharded batch.
+    function whose Hessian it is) or NaN entries. `μ` bounds `√eps ‖a‖₂` from above without
+    squaring entries (a Frobenius norm overflowed float32 above ~1e19 and underflowed to 0 below
+    ~1e-19, which passed any tiny indefinite matrix). The semi-definite Cholesky (`_psd_pivots`) of
+    `a + μ I` keeps every pivot exactly when its smallest eigenvalue is above its rounding level
+    (`n eps tr`, far below `μ` for n ≤ 4). Unrolled like `psd_cholesky`: no LAPACK call, so it
+    partitions along a sharded batch.
 
     Examples:
         >>> import jax.numpy as jnp
@@ -219,7 +221,7 @@ def no_negative_curvature(a):
         [ True False]
     """
     n = a.shape[-1]
-    mu = jnp.sqrt(jnp.finfo(a.dtype).eps) * jnp.sqrt(jnp.sum(a * a, axis=(-2, -1)))
+    mu = n * jnp.sqrt(jnp.finfo(a.dtype).eps) * jnp.max(jnp.abs(a), axis=(-2, -1))
     _, kept = _psd_pivots(a + mu[..., None, None] * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape))
     return functools.reduce(jnp.logical_and, kept) | (mu == 0)
 

@@ -83,4 +83,6 @@ def test_no_negative_curvature_matches_the_eigenvalues(n):
     expected = np.linalg.eigvalsh(a)[:, 0] >= -1e-6 * np.linalg.norm(a, axis=(-2, -1))
     assert expected[:150].all() and not expected[150:].any()
     np.testing.assert_array_equal(got, expected)
+    for scale in (1e-30, 1e30):  # float32: no squared entries to underflow or overflow
+        np.testing.assert_array_equal(np.asarray(no_negative_curvature(jnp.asarray(scale * a, jnp.float32))), expected)
     assert bool(no_negative_curvature(jnp.zeros((n, n)))) and not bool(no_negative_curvature(jnp.full((n, n), jnp.nan)))
