@@ -266,6 +266,66 @@ def test_a_fit_stopped_away_from_the_minimum_is_never_converged(solver, scale):
     assert not np.any(np.asarray(res.degenerate))
 
 
+def _collinear_batch(rng, n, m, offset=True, noise=0.0):
+    """`n` problems of `m` points on one line each (through the origin unless `offset`), and
+    their images under a random pose (NumPy float64)."""
+    d = rng.normal(size=(n, 1, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    src = rng.normal(size=(n, m, 1)) * d + (rng.normal(size=(n, 1, 3)) if offset else 0.0)
+    rot = Rotation.random(n, random_state=rng)
+    tgt = np.stack([r.apply(x) for r, x in zip(rot, src)]) + (rng.normal(size=(n, 1, 3)) if offset else 0.0)
+    return src, tgt + noise * rng.normal(size=tgt.shape)
+
+
+@pytest.mark.parametrize("solver", ITERATIVE)
+def test_perfect_fits_of_collinear_points_are_converged_at_every_scale(dtype, solver):
+    # Regression: H is singular for collinear points (rotating about their line moves none), and
+    # `converged` hung on a Newton step along that direction (rounding over rounding) or on the
+    # solver's own scale-dependent test: noise-free collinear fits with residuals at rounding were
+    # reported unconverged at coordinate scale 1 in float64 and at every scale in float32 (1e±6
+    # in float64 were converged). The data's scale must not change the answer.
+    rng = np.random.default_rng(31)
+    line, origin_line = _collinear_batch(rng, 3, 20), _collinear_batch(rng, 3, 20, offset=False)
+    eps = float(jnp.finfo(dtype).eps)
+    for c in SCALES[dtype][::2]:
+        cases = [(jq.fit.pose, {}, line[0], line[1]), (jq.fit.pose, {"scale": True}, line[0], line[1]),
+                 (jq.fit.rotation, {}, *origin_line)]
+        for fit, kw, a, b in cases:
+            a, b = jnp.asarray(c * a, dtype), jnp.asarray(c * b, dtype)
+            res = fit(a, b, solver=solver, **kw)
+            assert np.all(np.asarray(res.degenerate)), (fit, kw, c)
+            assert np.all(np.asarray(res.converged)), (fit, kw, c, np.asarray(res.converged))
+            pred = np.asarray(res.scale)[:, None, None] * np.asarray(jq.rotate(res.quaternion[:, None], a))
+            err = np.abs(pred + np.asarray(res.translation)[:, None] - np.asarray(b)).max()
+            assert err <= 100 * eps * c * np.abs(b).max() / c, (fit, kw, c, err)
+
+
+@pytest.mark.parametrize("solver", ITERATIVE)
+def test_collinear_fits_from_far_starts_are_converged_only_at_the_optimum(solver):
+    # Regression: for degenerate data `converged` fell back on the solver's own test where H had
+    # no negative curvature, and collinear pose fits with a scale, started 2-3.1 rad off, were
+    # reported converged with the scale underflowed to 0 or 0.6 % above the optimal cost (float32,
+    # 2000 problems: 276 for Gauss-Newton, 217 for jaxopt Gauss-Newton, 17 for Dogleg; without a
+    # scale, 144 for jaxopt L-BFGS from 3.1 rad). The closed form is the global optimum.
+    rng = np.random.default_rng(32)
+    src, tgt = (jnp.asarray(x, jnp.float32) for x in _collinear_batch(rng, 300, 15, noise=0.05))
+    for kw in ({}, {"scale": True}):
+        closed = jq.fit.pose(src, tgt, **kw)
+        best = np.asarray(closed.rms, np.float64)
+        axis = rng.normal(size=(300, 3))
+        angle = rng.choice([0.5, 2.0, 3.1], size=(300, 1))
+        init = jq.multiply(jq.from_rotvec(jnp.asarray(angle * axis / np.linalg.norm(axis, axis=-1, keepdims=True),
+                                                      jnp.float32)), closed.quaternion)
+        res = jq.fit.pose(src, tgt, solver=solver, init=init, **kw)
+        converged = np.asarray(res.converged)
+        above = np.asarray(res.rms, np.float64) > best * (1 + 1e-4) + 1e-6
+        assert np.all(np.asarray(res.degenerate))
+        assert converged.mean() > 0.3, converged.mean()  # the certificate is not vacuous
+        assert not np.any(converged & above), (kw, np.flatnonzero(converged & above))
+        if kw:
+            assert np.all(np.asarray(res.scale)[converged] > 0)
+
+
 def test_zero_points_and_covariance():
     # Regressions: fit.rotation on (0, 3) points raised IndexError; covariance=True raised
     # ZeroDivisionError.

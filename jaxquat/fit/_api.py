@@ -233,8 +233,10 @@ _COMMON_DOC = """
         max_steps, rtol, atol: iterative-solver limits; tolerances default to eps^(3/4). Least
             squares: optimistix solvers iterate to √tol (a trust region cannot verify smaller
             steps on ½‖r‖²) and the Newton step finishes; `converged` then means the Newton
-            step at the answer is ≤ atol (H positive definite), or, for degenerate data, that
-            the solver met its test and H has no negative curvature (an answer away from the
+            step at the answer is ≤ atol (H positive definite); for collinear points, the same
+            test on the directions the data determine (rotating about the line, which moves no
+            point, projected out) with no negative curvature; for other degenerate data, that the
+            solver met its test and H has no negative curvature (an answer away from the
             optimum, e.g. a scale fit collapsed to s = 0 from a start over 90° off, is never
             converged).
         covariance: also return the tangent-space covariance (see `FitResult`).

@@ -123,7 +123,13 @@ def moments(source, target, w, *, translation: bool) -> Moments:
 
 
 def _is_degenerate(c, wsum, lam, gap):
-    """Rank < 2 of the weighted source scatter C, no weight, or a repeated top eigenvalue of N.
+    """Rank < 2 of the weighted source scatter C (`is_collinear`), no weight, or a repeated top eigenvalue of N."""
+    not_unique = gap <= 1e3 * jnp.finfo(lam.dtype).eps * jnp.maximum(jnp.abs(lam), jnp.finfo(lam.dtype).tiny)
+    return is_collinear(c) | not_unique | (wsum <= 0)
+
+
+def is_collinear(c):
+    """Whether the scatter `C` `(..., 3, 3)` has rank < 2: all (centred) points on one line or at one point.
 
     Rank < 2 ⇔ e₁e₂ + e₁e₃ + e₂e₃ = (tr(C)² − tr(C²))/2 ≈ 0 relative to tr(C)²: the second
     invariant of C, which costs no eigendecomposition (it lies within 3× of e₁e₂).
@@ -134,11 +140,7 @@ def _is_degenerate(c, wsum, lam, gap):
     c = c / jnp.where(big > 0, big, 1.0)
     tr = jnp.trace(c, axis1=-2, axis2=-1)
     c2 = 0.5 * (tr * tr - jnp.sum(c * c, axis=(-2, -1)))
-    eps = jnp.finfo(c.dtype).eps
-    tiny = jnp.finfo(c.dtype).tiny
-    flat = c2 <= 1e3 * eps * jnp.maximum(tr * tr, tiny)
-    not_unique = gap <= 1e3 * eps * jnp.maximum(jnp.abs(lam), tiny)
-    return flat | not_unique | (wsum <= 0)
+    return c2 <= 1e3 * jnp.finfo(c.dtype).eps * jnp.maximum(tr * tr, jnp.finfo(c.dtype).tiny)
 
 
 def translation_of(q, s, m: Moments):

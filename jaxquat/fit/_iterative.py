@@ -14,11 +14,12 @@ import jax.numpy as jnp
 import jax.scipy.linalg
 import optimistix as optx
 
-from .._algebra import multiply
+from .._algebra import _rotate, multiply
 from .._eig import no_negative_curvature, psd_cholesky, psd_factor_solve, psd_solve
 from .._matrix import to_matrix
 from .._rotvec import from_rotvec
 from . import _closed, _robust
+from ._closed import is_collinear
 from ._linear import NormalCholesky
 
 OPTIMISTIX = ("levenberg-marquardt", "gauss-newton", "dogleg", "bfgs")
@@ -266,13 +267,47 @@ def _derivatives(q, s, m, scale):
     return g, h, tau
 
 
-def _newton(q, s, m, scale):
-    """The Newton step `−H⁻¹g` on f (`_derivatives`) at `(q, s)`, whether H is positive definite, and H."""
+def _newton(q, s, m, scale, collinear=False):
+    """The Newton step `−H⁻¹g` on f (`_derivatives`) at `(q, s)`, whether it certifies a minimum's curvature, and H.
+
+    `definite`: H is positive definite. For `collinear` data (`_closed.is_collinear`) rotating
+    about the line of the centred source points leaves f unchanged, so H is singular at every
+    answer and the step along that direction is rounding divided by rounding (random: perfect fits
+    of collinear points were reported unconverged at some coordinate scales and not at others).
+    There the direction is projected out of g and H (`_without_line`), and `definite` means no
+    negative curvature and a scale that has not underflowed to 0 (where f is flat in every
+    direction: a collapsed fit, not a minimum).
+    """
     g, h, _ = _derivatives(q, s, m, scale)
-    return -psd_solve(h, g), jnp.all(jnp.diagonal(psd_cholesky(h)) > 0), h
+    line_h, line_g = _without_line(q, m, h, g, scale)
+    h, g = jnp.where(collinear, line_h, h), jnp.where(collinear, line_g, g)
+    definite = jnp.where(collinear, no_negative_curvature(h) & (s > 0),
+                         jnp.all(jnp.diagonal(psd_cholesky(h)) > 0))
+    return -psd_solve(h, g), definite, h
 
 
-def _stationary_at(q, s, m, scale, atol):
+def _without_line(q, m, h, g, scale):
+    """`(H, g)` with the line's direction `n = R(q) d` projected out, and `tr(H) n nᵀ` added to H.
+
+    In the chart (left perturbations) rotating about the target-side line `R d` moves no point;
+    `d` is the source scatter's largest column, normalised (0 when all points coincide, where H
+    and g are 0 anyway). A constant to autodiff: at the optimum g is 0, so the polish's implicit
+    derivative `−H⁻¹ dg` is the projected one (zero along the line, as for any singular H).
+    """
+    column = m.caa[:, jnp.argmax(jnp.diagonal(m.caa))]
+    length = jnp.sqrt(jnp.sum(column * column))
+    n = jax.lax.stop_gradient(_rotate(q, column / jnp.where(length > 0, length, 1.0)))
+    if scale:
+        n = jnp.concatenate([n, jnp.zeros_like(n[:1])])
+    # (I − n nᵀ) H (I − n nᵀ) without matrix products (batched 4×4 dots ran as calls of their own)
+    hn = jnp.sum(h * n[None, :], axis=-1)
+    nhn = jnp.sum(hn * n)
+    nn = n[:, None] * n[None, :]
+    h = h - hn[:, None] * n[None, :] - n[:, None] * hn[None, :] + (nhn + jax.lax.stop_gradient(jnp.trace(h))) * nn
+    return h, g - jnp.sum(g * n) * n
+
+
+def _stationary_at(q, s, m, scale, atol, collinear=False):
     """Whether `(q, s)` is a minimum up to the tolerance: the Newton step on the exact objective
     has max-norm ≤ atol — the solvers' own step test `|Δy| ≤ atol` at the chart's centre — and H
     is positive definite (not a saddle or a maximum).
@@ -282,11 +317,11 @@ def _stationary_at(q, s, m, scale, atol):
     the solvers ran 2 steps, where the Newton step was 1e-7 rad). Some solvers (optimistix BFGS)
     never declare success when started exactly at the optimum.
     """
-    step, definite, _ = _newton(q, s, m, scale)
+    step, definite, _ = _newton(q, s, m, scale, collinear)
     return definite & (jnp.max(jnp.abs(step)) <= atol)
 
 
-def _polish(q, s, m, scale, converged, tol):
+def _polish(q, s, m, scale, converged, tol, collinear=False):
     """One Newton step on f at the solver's (constant) answer.
 
     At the optimum y* the gradient g(y*; G) is 0, so `y = y* − H⁻¹ g(y*; G)` has the value y*
@@ -298,7 +333,7 @@ def _polish(q, s, m, scale, converged, tol):
     Newton step may go anywhere); the derivative is there either way (correct at the optimum
     only, like any implicit derivative).
     """
-    step, definite, _ = _newton(q, s, m, scale)
+    step, definite, _ = _newton(q, s, m, scale, collinear)
     step = _derivative_step(step, definite, tol, converged)
     return _chart_quat(step[:3], q), s * jnp.exp(step[3]) if scale else s
 
@@ -324,22 +359,32 @@ def solve_compressed(m, q0, s0, degenerate, *, scale, solver, rtol, atol, max_st
 
     One solve from `q0` (the closed form, the optimum, or the user's `init`) at the iteration
     tolerance `_iteration_tol`, then the Newton polish (`_polish`). `converged`: the polished
-    answer is stationary to `atol` (`_stationary_at`); for `degenerate` data (the closed form's
-    flag: H is singular at every answer), the solver met its test where H has no negative curvature.
+    answer is stationary to `atol` (`_stationary_at`; for collinear data, along the directions the
+    data determine: `_newton`); for other `degenerate` data (the closed form's flag: H is singular
+    at every answer), the solver met its test where H has no negative curvature.
     """
+    # in the data's precision: points collinear to float32 rounding are not collinear in float64
+    collinear = degenerate & is_collinear(m.caa)
     dtype = q0.dtype
     if jax.config.jax_enable_x64 and dtype != jnp.float64:
         # optimistix 0.1.0 builds Levenberg–Marquardt's damping in float64 whenever x64 is on,
         # which breaks its linear solve for float32 data: solve in float64, return float32.
         up = lambda x: None if x is None else jnp.asarray(x, jnp.float64)  # noqa: E731
-        q, s, converged, steps = solve_compressed(jax.tree.map(up, m), up(q0), up(s0), degenerate, scale=scale,
-                                                  solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
+        q, s, converged, steps = _solve_compressed(jax.tree.map(up, m), up(q0), up(s0), degenerate, collinear,
+                                                   scale=scale, solver=solver, rtol=rtol, atol=atol,
+                                                   max_steps=max_steps)
         return q.astype(dtype), s.astype(dtype), converged, steps
+    return _solve_compressed(m, q0, s0, degenerate, collinear, scale=scale, solver=solver, rtol=rtol, atol=atol,
+                             max_steps=max_steps)
+
+
+def _solve_compressed(m, q0, s0, degenerate, collinear, *, scale, solver, rtol, atol, max_steps):
+    dtype = q0.dtype
     low, x = jax.lax.stop_gradient(psd_factor_solve(m.caa, m.cab))  # constants to the solver; see _polish
     fixed = jax.lax.stop_gradient(m)
     q, s = jax.lax.stop_gradient((q0, s0))
     # a start that is already stationary gets the trivial problem r = y (solved at once)
-    skip = _stationary_at(q, s, fixed, scale, atol)
+    skip = _stationary_at(q, s, fixed, scale, atol, collinear)
     # residuals in units of the points' spread √(s² tr Caa): the Jacobian is O(1), so the
     # solvers' test on the change of the residuals `|Δr| ≤ atol + rtol |r|` means what their
     # test on the step means, at any coordinate scale. In the points' units (|J| ≈ 10 at
@@ -352,15 +397,20 @@ def solve_compressed(m, q0, s0, degenerate, *, scale, solver, rtol, atol, max_st
         _iteration_tol(rtol), _iteration_tol(atol))
     y, ok, steps = _run(_compressed_residual(scale), jnp.zeros(3 + scale, dtype), args, solver, *tols, max_steps)
     q, s = _chart_quat(y[:3], q), s * jnp.exp(y[3]) if scale else s
-    q, s = _polish(q, s, m, scale, ok, _iteration_tol(atol))
-    # the answer is certified where it is stationary to atol; degenerate data (H singular, never
-    # "stationary") fall back on the solver's own test where H has no negative curvature. That
-    # fallback once took every H that was not positive definite: started 3.1 rad off, optimistix
-    # BFGS and jaxopt L-BFGS met their own tests 1.6-2.8 rad from the optimum, where H had an
-    # eigenvalue of -0.2 to -4 times its largest (9 and 145 of 4000 float32 problems reported
-    # converged), and scale fits collapsed to s = 0, where H = 0 (780 of 3000 float64 problems)
-    step, definite, h = _newton(*jax.lax.stop_gradient((q, s)), fixed, scale)
-    fallback = ok & degenerate & ~definite & no_negative_curvature(h)
+    q, s = _polish(q, s, m, scale, ok, _iteration_tol(atol), collinear)
+    # the answer is certified where it is stationary to atol (collinear data: along the directions
+    # the data determine, `_newton`). The other degenerate data (a repeated top eigenvalue of Horn's
+    # matrix: optima along directions not known here) fall back on the solver's own test where H has
+    # no negative curvature. That fallback once took every H that was not positive definite: started
+    # 3.1 rad off, optimistix BFGS and jaxopt L-BFGS met their own tests 1.6-2.8 rad from the
+    # optimum, where H had an eigenvalue of -0.2 to -4 times its largest (9 and 145 of 4000 float32
+    # problems reported converged), and scale fits collapsed to s = 0, where H = 0 (780 of 3000
+    # float64 problems); collinear data took it too, reporting fits whose scale had underflowed to 0
+    # and fits 0.6 % above the optimal cost as converged (264 of 2000 float32 Gauss-Newton scale
+    # fits from 2 rad)
+    point = jax.lax.stop_gradient((q, s))
+    step, definite, h = _newton(*point, fixed, scale, collinear)
+    fallback = ok & degenerate & ~collinear & ~definite & no_negative_curvature(h) & (point[1] > 0)
     converged = (definite & (jnp.max(jnp.abs(step)) <= atol)) | fallback
     return q, s, converged, steps
 

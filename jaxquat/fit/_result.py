@@ -18,8 +18,9 @@ class FitResult(eqx.Module):
             (non-robust) residuals `rᵢ = s·rotate(q, sourceᵢ) + t − targetᵢ`.
         converged: `(...)` bool. Closed form: True unless an output is NaN. Iterative: the
             answer is finite and, for least squares, its Newton step is ≤ `atol` with a positive
-            definite Hessian (data flagged `degenerate`: the solver met its test within
-            `max_steps` and the Hessian has no negative curvature); for
+            definite Hessian (collinear points: the same test with rotations about their line
+            projected out, and no negative curvature; other data flagged `degenerate`: the
+            solver met its test within `max_steps` and the Hessian has no negative curvature); for
             robust losses, the solver reached its tolerance within `max_steps`. **Gradients
             through an iterative fit are only correct when this is True** (implicit
             differentiation assumes the optimum; measured 17 % off after an unconverged 3-step
