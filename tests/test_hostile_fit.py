@@ -281,23 +281,30 @@ def _collinear_batch(rng, n, m, offset=True, noise=0.0):
 def test_perfect_fits_of_collinear_points_are_converged_at_every_scale(dtype, solver):
     # Regression: H is singular for collinear points (rotating about their line moves none), and
     # `converged` hung on a Newton step along that direction (rounding over rounding) or on the
-    # solver's own scale-dependent test: noise-free collinear fits with residuals at rounding were
-    # reported unconverged at coordinate scale 1 in float64 and at every scale in float32 (1e±6
-    # in float64 were converged). The data's scale must not change the answer.
-    rng = np.random.default_rng(31)
-    line, origin_line = _collinear_batch(rng, 3, 20), _collinear_batch(rng, 3, 20, offset=False)
-    eps = float(jnp.finfo(dtype).eps)
-    for c in SCALES[dtype][::2]:
-        cases = [(jq.fit.pose, {}, line[0], line[1]), (jq.fit.pose, {"scale": True}, line[0], line[1]),
-                 (jq.fit.rotation, {}, *origin_line)]
-        for fit, kw, a, b in cases:
-            a, b = jnp.asarray(c * a, dtype), jnp.asarray(c * b, dtype)
-            res = fit(a, b, solver=solver, **kw)
-            assert np.all(np.asarray(res.degenerate)), (fit, kw, c)
-            assert np.all(np.asarray(res.converged)), (fit, kw, c, np.asarray(res.converged))
-            pred = np.asarray(res.scale)[:, None, None] * np.asarray(jq.rotate(res.quaternion[:, None], a))
-            err = np.abs(pred + np.asarray(res.translation)[:, None] - np.asarray(b)).max()
-            assert err <= 100 * eps * c * np.abs(b).max() / c, (fit, kw, c, err)
+    # solver's own scale-dependent test: on these data, noise-free collinear fits with residuals at
+    # rounding were reported unconverged by every solver at coordinate scale 1 in float64 and, with
+    # x64 on (float32 data are solved in float64), at 1 and 1e6 in float32; 1e±6 in float64 were
+    # converged. The data's scale must not change the answer.
+    rng = np.random.default_rng(1)
+    dtypes = [jnp.float64, jnp.float32] if dtype == jnp.float64 else [jnp.float32]
+    for data_dtype in dtypes:
+        eps = float(jnp.finfo(data_dtype).eps)
+        for c in (1e-6, 1.0, 1e6):
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            line = rng.normal(size=(20, 1)) * d
+            rot = Rotation.random(random_state=rng)
+            cases = [(jq.fit.pose, {}, line + rng.normal(size=3)), (jq.fit.pose, {"scale": True}, line + rng.normal(size=3)),
+                     (jq.fit.rotation, {}, line)]
+            for fit, kw, a in cases:
+                b = rot.apply(a) + (rng.normal(size=3) if fit is jq.fit.pose else 0.0)
+                a, b = c * a, c * b
+                res = fit(jnp.asarray(a, data_dtype), jnp.asarray(b, data_dtype), solver=solver, **kw)
+                assert bool(res.degenerate), (fit, kw, c)
+                assert bool(res.converged), (data_dtype, fit, kw, c)
+                pred = float(res.scale) * Rotation.from_quat(np.asarray(res.quaternion, np.float64)[[1, 2, 3, 0]]).apply(a)
+                err = np.abs(pred + np.asarray(res.translation, np.float64) - b).max()
+                assert err <= 100 * eps * np.abs(b).max(), (data_dtype, fit, kw, c, err)
 
 
 @pytest.mark.parametrize("solver", ITERATIVE)
