@@ -333,6 +333,46 @@ def test_collinear_fits_from_far_starts_are_converged_only_at_the_optimum(solver
             assert np.all(np.asarray(res.scale)[converged] > 0)
 
 
+def _outlier_batch(rng, n, m):
+    src = rng.normal(size=(n, m, 3))
+    rot = Rotation.random(n, random_state=rng)
+    tgt = np.stack([r.apply(x) for r, x in zip(rot, src)]) + 0.3 + 0.02 * rng.normal(size=(n, m, 3))
+    tgt[:, :3] += 3 * rng.normal(size=(n, 3, 3))  # three outliers per problem
+    return src, tgt
+
+
+@pytest.mark.parametrize("solver", ["levenberg-marquardt", "gauss-newton", "jaxopt-levenberg-marquardt"])
+def test_robust_fits_mean_the_same_at_every_coordinate_scale(solver):
+    # Regressions: the robust fits iterated in the points' own units, so the solvers' absolute
+    # tolerances and the gradient test depended on the coordinates' scale. Scaled by 1e-6 (with
+    # the loss scale), every fit was "converged" where it started, 2.5 rad off (200 of 200, every
+    # solver); scaled by 1e6, fits at the optimum were not (Cauchy, float32: 0.23 converged for
+    # jaxopt Levenberg-Marquardt, 1.00 at scale 1). And Gauss-Newton ran from 2.5 rad off to
+    # translations of ~1e10 in the loss's flat tail and reported 53 of 200 converged there.
+    rng = np.random.default_rng(41)
+    src, tgt = _outlier_batch(rng, 100, 30)
+    fit = functools.partial(jq.fit.pose, loss="cauchy")
+    ref = fit(jnp.asarray(src, jnp.float32), jnp.asarray(tgt, jnp.float32), solver="levenberg-marquardt",
+              loss_scale=0.1)
+    assert np.all(np.asarray(ref.converged))
+    axis = rng.normal(size=(100, 3))
+    far = jq.multiply(jq.from_rotvec(jnp.asarray(2.5 * axis / np.linalg.norm(axis, axis=-1, keepdims=True),
+                                                 jnp.float32)), ref.quaternion)
+    for c in (1e-6, 1.0, 1e6):
+        a, b = jnp.asarray(c * src, jnp.float32), jnp.asarray(c * tgt, jnp.float32)
+        near = fit(a, b, solver=solver, loss_scale=0.1 * c)
+        assert np.all(np.asarray(near.converged)), (c, np.asarray(near.converged).mean())
+        assert float(jnp.max(jq.angle_between(near.quaternion, ref.quaternion))) < 1e-4, c
+        res = fit(a, b, solver=solver, loss_scale=0.1 * c, init=far)
+        converged = np.asarray(res.converged)
+        runaway = np.abs(np.asarray(res.translation) / c).max(axis=-1) > 1e3
+        off = np.asarray(jq.angle_between(res.quaternion, ref.quaternion)) > 1e-3
+        assert converged.any(), c
+        assert not np.any(converged & runaway), (c, np.flatnonzero(converged & runaway))
+        # a non-convex loss has other local minima, but not at most starts (all 100 before)
+        assert np.mean(converged & off) <= 0.2, (c, np.mean(converged & off))
+
+
 def test_zero_points_and_covariance():
     # Regressions: fit.rotation on (0, 3) points raised IndexError; covariance=True raised
     # ZeroDivisionError.

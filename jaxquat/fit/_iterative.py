@@ -9,6 +9,8 @@ start, so implicit differentiation of the optimum gives the true derivative of t
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
@@ -138,9 +140,54 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
         up = tuple(jnp.asarray(x, jnp.float64) for x in (source, target, w, q0, t0, s0))
         q, t, s, converged, steps = solve_one(*up, **opts)
         return q.astype(dtype), t.astype(dtype), s.astype(dtype), converged, steps
+    # in units of the points' spread, so that the solvers' tolerances and the certificate mean the
+    # same at every coordinate scale (as the compressed problem's residuals, `_solve_compressed`)
+    unit = jax.lax.stop_gradient(_unit_length(source, target, w, opts["translation"]))
+    opts = dict(opts, loss_scale=opts["loss_scale"] / unit)
+    source, target, t0 = source / unit, target / unit, t0 / unit
     q, t, s, _, steps1 = _solve_in_chart(source, target, w, q0, t0, s0, **opts)
     q, t, s, converged, steps2 = _solve_in_chart(source, target, w, q, t, s, **opts)
-    return q, t, s, converged, steps1 + steps2
+    # a minimiser that ended above its start's cost (beyond rounding) did not find the minimum it started in
+    # (Gauss–Newton, which has no line search, ran from 2.5 rad off to translations of ~1e10 in the
+    # flat tail of a Cauchy loss, where the Hessian underflows to 0 and passes every local test)
+    cost = functools.partial(_cost, source=source, target=target, w=w, **opts)
+    start = cost(q0, t0, s0)  # to rounding: a start at the optimum ends level with it
+    converged = converged & (cost(q, t, s) <= start + jnp.sqrt(jnp.finfo(start.dtype).eps) * jnp.abs(start))
+    return q, t * unit, s, converged, steps1 + steps2
+
+
+def _cost(q, t, s, *, source, target, w, translation, scale, loss, loss_scale, **_):
+    """The robust objective ½ Σ ρ at `(q, t, s)` (a constant: for the `converged` flag only)."""
+    args = jax.lax.stop_gradient((q, t, s, source, target, w, jnp.asarray(loss_scale, source.dtype)))
+    r = _residual_fn(translation, scale, loss)(jnp.zeros(3 + 3 * translation + scale, source.dtype), args)
+    return 0.5 * jnp.sum(r * r)
+
+
+def _unit_length(source, target, w, translation):
+    """A power of two (an exact rescaling) within 2× of the weighted points' largest coordinate,
+    about their weighted centroids for a pose; 1 if there is none (no weight, all points equal).
+
+    The robust fits iterate on per-point residuals in the points' own units, where the solvers'
+    absolute tolerances and the stationarity test asked for more digits than exist at coordinates
+    of 1e6 and fewer than wanted at 1e-6: on the same problems, scaled, the share reported
+    converged went 1.00 -> 0.23 (jaxopt Levenberg–Marquardt, Cauchy loss, float32, 1 -> 1e6) and
+    1.00 -> 0.29 (jaxopt Gauss–Newton, 1 -> 1e-6). The largest coordinate, not an RMS: no squares
+    to overflow.
+    """
+    keep = w > 0
+    weight = jnp.where(keep, w, 0.0)
+    total = jnp.sum(weight)
+
+    def extent(x):
+        x = jnp.where(keep[:, None], x, 0.0)
+        if translation:
+            centre = jnp.sum(weight[:, None] * x, axis=0) / jnp.where(total > 0, total, 1.0)
+            x = jnp.where(keep[:, None], x - centre[None, :], 0.0)
+        return jnp.max(jnp.abs(x), initial=0.0)
+
+    big = jnp.maximum(extent(source), extent(target))
+    usable = (big > 0) & jnp.isfinite(big)
+    return jnp.where(usable, jnp.ldexp(jnp.ones_like(big), jnp.frexp(jnp.where(usable, big, 1.0))[1]), 1.0)
 
 
 def _run(residual, y0, args, solver, rtol, atol, max_steps):
@@ -201,7 +248,19 @@ def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, 
         y, converged, steps = _run(residual, y0, args, solver, rtol, atol, max_steps)
     stationary = _stationary(residual, y, args, atol)
     q, t, s = _unpack(y, *args[:3], translation, scale)
-    return q, t, s, converged | stationary, steps
+    return q, t, s, (converged | stationary) & _no_negative_curvature_at(residual, y, args), steps
+
+
+def _no_negative_curvature_at(residual, y, args):
+    """Whether ½‖r‖² has no negative curvature at `y` (`no_negative_curvature` of its Hessian).
+
+    First-order tests alone passed answers that ran away to the flat tail of a robust loss: from
+    2.5 rad starts with a Cauchy loss, Gauss–Newton stopped with the translation at ~1e10 (the
+    gradient there ~1/‖t‖, the curvature negative) and reported 53 of 200 float32 problems
+    converged.
+    """
+    y, args = jax.lax.stop_gradient((y, args))
+    return no_negative_curvature(jax.hessian(lambda y: 0.5 * jnp.sum(residual(y, args) ** 2))(y))
 
 
 # Least squares without a robust loss: the compressed problem.

@@ -21,7 +21,9 @@ class FitResult(eqx.Module):
             definite Hessian (collinear points: the same test with rotations about their line
             projected out, and no negative curvature; other data flagged `degenerate`: the
             solver met its test within `max_steps` and the Hessian has no negative curvature); for
-            robust losses, the solver reached its tolerance within `max_steps`. **Gradients
+            robust losses (solved in units of the points' extent, so at any coordinate scale),
+            the solver reached its tolerance within `max_steps` or the answer is stationary,
+            with no negative curvature and a cost not above the start's. **Gradients
             through an iterative fit are only correct when this is True** (implicit
             differentiation assumes the optimum; measured 17 % off after an unconverged 3-step
             solve).
