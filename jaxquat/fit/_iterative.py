@@ -159,8 +159,13 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
 def _cost(q, t, s, *, source, target, w, translation, scale, loss, loss_scale, **_):
     """The robust objective ½ Σ ρ at `(q, t, s)` (a constant: for the `converged` flag only)."""
     args = jax.lax.stop_gradient((q, t, s, source, target, w, jnp.asarray(loss_scale, source.dtype)))
-    r = _residual_fn(translation, scale, loss)(jnp.zeros(3 + 3 * translation + scale, source.dtype), args)
-    return 0.5 * jnp.sum(r * r)
+    return _objective(_residual_fn(translation, scale, loss), args)(jnp.zeros(3 + 3 * translation + scale,
+                                                                               source.dtype))
+
+
+def _objective(residual, args):
+    """`y ↦ ½‖r(y; args)‖²`, the objective every solver minimises (the robust ½ Σ ρ with a loss)."""
+    return lambda y: 0.5 * jnp.sum(residual(y, args) ** 2)
 
 
 def _unit_length(source, target, w, translation):
@@ -208,7 +213,7 @@ def _newton_polish(residual, y, args, tol):
     problem's `_polish`, here on the per-point residuals: H is p × p, p ≤ 7). The value moves only
     by a step ≤ tol with H positive definite; the derivative is there either way.
     """
-    objective = lambda y: 0.5 * jnp.sum(residual(y, args) ** 2)  # noqa: E731
+    objective = _objective(residual, args)
     g, h = jax.grad(objective)(y), jax.hessian(objective)(y)
     step = -psd_solve(h, g)
     return y + _derivative_step(step, jnp.all(jnp.diagonal(psd_cholesky(h)) > 0), tol)
@@ -260,7 +265,7 @@ def _no_negative_curvature_at(residual, y, args):
     converged.
     """
     y, args = jax.lax.stop_gradient((y, args))
-    return no_negative_curvature(jax.hessian(lambda y: 0.5 * jnp.sum(residual(y, args) ** 2))(y))
+    return no_negative_curvature(jax.hessian(_objective(residual, args))(y))
 
 
 # Least squares without a robust loss: the compressed problem.
