@@ -79,6 +79,8 @@ _BOTH_DTYPES_IN_QUICK_TIER = {
 }
 
 SLOW = {  # node id -> what the quick tier runs instead
+    "test_hostile_fit.py::test_a_robust_fits_weight_counts_as_repeating_the_point[jaxopt-gauss-newton]":
+        "the levenberg-marquardt variant (the same residual function serves every iterative solver)",
     "test_hostile_fit.py::test_gradient_in_the_weights_through_jaxopt_robust_fits[jaxopt-gauss-newton]":
         "test_fit.py::test_implicit_gradients_of_iterative_fit_equal_closed_form_under_vmap[jaxopt-gauss-newton]"
         " (jaxopt's implicit gradient) and the same robust fit forward",

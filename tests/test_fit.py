@@ -386,21 +386,46 @@ def test_eager_calls_compile_once_per_configuration(caplog):
     tgt = jq.rotate(jq.random(jax.random.key(1)), src)
     times = jnp.linspace(0.0, 1.0, 30)
     sym = jax.random.normal(jax.random.key(2), (5, 4, 4))
+    # Regression: a Python float `loss_scale` (and `smoothness`) was a static argument of the
+    # jitted fit, so every new value compiled a new program (~8 s for a robust LM fit).
     calls = {
-        "closed": lambda: jq.fit.pose(src, tgt),
-        "robust": lambda: jq.fit.rotation(src, tgt, loss="cauchy", loss_scale=0.1),
-        "levenberg-marquardt": lambda: jq.fit.pose(src, tgt, solver="levenberg-marquardt"),
-        "jaxopt-gauss-newton": lambda: jq.fit.rotation(src, tgt, solver="jaxopt-gauss-newton"),
-        "trajectory": lambda: jq.fit.trajectory(jnp.linspace(0.0, 1.0, 3), times, src, tgt),
-        "jacobi": lambda: jacobi_eigh(sym + jnp.swapaxes(sym, -1, -2)),
+        "closed": lambda k: jq.fit.pose(src, tgt),
+        "robust": lambda k: jq.fit.rotation(src, tgt, loss="cauchy", loss_scale=0.1 * (k + 1)),
+        "robust-levenberg-marquardt": lambda k: jq.fit.pose(src, tgt, loss="huber", loss_scale=0.1 + k,
+                                                            solver="levenberg-marquardt"),
+        "levenberg-marquardt": lambda k: jq.fit.pose(src, tgt, solver="levenberg-marquardt"),
+        "jaxopt-gauss-newton": lambda k: jq.fit.rotation(src, tgt, solver="jaxopt-gauss-newton"),
+        "trajectory": lambda k: jq.fit.trajectory(jnp.linspace(0.0, 1.0, 3), times, src, tgt, smoothness=0.1 * k,
+                                                  loss="cauchy", loss_scale=1.0 + k),
+        "jacobi": lambda k: jacobi_eigh(sym + jnp.swapaxes(sym, -1, -2)),
     }
     for name, call in calls.items():
-        jax.block_until_ready(call())
+        jax.block_until_ready(call(0))
         caplog.clear()
         with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
-            jax.block_until_ready((call(), call()))
+            jax.block_until_ready((call(1), call(2)))
         compiled = [r.getMessage()[:100] for r in caplog.records if "Compiling" in r.getMessage()]
         assert not compiled, (name, compiled)
+
+
+def test_a_new_loss_scale_runs_the_same_program(caplog):
+    # Regression: a Python float `loss_scale` was a static argument of the jitted fit, so each new
+    # value compiled the fit again (a robust Levenberg-Marquardt fit: ~8 s per value). It may also
+    # be one per problem now. (The slow tier's compile-once test covers the iterative fits.)
+    src = jax.random.normal(jax.random.key(0), (2, 10, 3))
+    tgt = jq.rotate(jq.random(jax.random.key(1), (2, 1)), src).at[:, 0].add(1.0)  # an outlier each
+    fit = lambda c: jq.fit.rotation(src, tgt, loss="cauchy", loss_scale=c, irls_steps=1)  # noqa: E731
+    first = jax.block_until_ready(fit(0.5))
+    caplog.clear()
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
+        second = jax.block_until_ready(fit(2.0))
+    assert not [r.getMessage() for r in caplog.records if "Compiling" in r.getMessage()]
+    per_problem = fit(np.array([0.5, 2.0]))  # a (2,) array: its own program, each problem its own scale
+    assert_quat_close(per_problem.quaternion[0], first.quaternion[0], atol=1e-7)
+    assert_quat_close(per_problem.quaternion[1], second.quaternion[1], atol=1e-7)
+    assert float(jq.angle_between(first.quaternion[1], second.quaternion[1])) > 0  # the scale mattered
+    with pytest.raises(ValueError, match="fit.rotation.*loss_scale"):
+        fit(np.ones(3))
 
 
 @pytest.mark.parametrize("scale", [1e-4, 1e2, 1e4, 1e6])

@@ -373,6 +373,93 @@ def test_robust_fits_mean_the_same_at_every_coordinate_scale(solver):
         assert np.mean(converged & off) <= 0.2, (c, np.mean(converged & off))
 
 
+@pytest.mark.parametrize("loss", [None, "cauchy"])
+@pytest.mark.parametrize("solver", ["closed", "levenberg-marquardt"])
+def test_fits_are_the_same_at_extreme_coordinate_scales(solver, loss):
+    # Regression: the fits ran in the points' own units. In float32 the second moments and the
+    # squared residuals overflow at coordinates of ~1e20 (every fit NaN, unconverged) and flush to
+    # zero at ~1e-20 (least squares "degenerate" with a wrong rotation; robust fits NaN).
+    rng = np.random.default_rng(43)
+    src, tgt = _outlier_batch(rng, 20, 20)
+    n = len(src)
+    # one batch: each problem has its own units (and its own loss scale); not powers of two, as
+    # the rescaling inside is (exact). Scales 1 and 1e6 need no rescaling, the others do.
+    c = np.repeat([1.0, 1e6, 2e-30, 3e-20, 1e20, 3e30], n)
+    kw = dict(solver=solver, loss=loss, loss_scale=jnp.asarray(0.1 * c, jnp.float32))
+    for fit, d, shift in ((functools.partial(jq.fit.pose, scale=True, covariance=True), np.array([1, 1, 1, 0, 0, 0, 1]),
+                           0.0), (jq.fit.rotation, None, 0.3)):  # the rotation's data without their translation
+        a, b = (jnp.asarray(c[:, None, None] * np.tile(x, (6, 1, 1)), jnp.float32) for x in (src, tgt - shift))
+        res = fit(a, b, **kw)
+        assert np.all(np.asarray(res.converged)) and not np.any(np.asarray(res.degenerate))
+        ref = jax.tree.map(lambda x: x[:n], res)  # scale 1
+        ref = jax.tree.map(lambda x: jnp.concatenate([x] * 6), ref)
+        assert float(jnp.max(jq.angle_between(res.quaternion, ref.quaternion))) < 1e-5
+        assert_close(np.asarray(res.scale), np.asarray(ref.scale), atol=0, rtol=1e-5)
+        for got, want in ((res.translation, ref.translation), (res.rms, ref.rms)):
+            unit = c.reshape((-1,) + (1,) * (got.ndim - 1))
+            assert_close(np.asarray(got, np.float64) / unit, np.asarray(want), rtol=1e-4, atol=1e-5)
+        if d is None:
+            continue
+        # σ² (JᵀJ)⁻¹: the translation's rows and columns in the caller's units. Its own 3×3 block
+        # is in units² (c² is not a float32 at the extreme scales); the other entries are checked
+        power = d[:, None] + d[None, :]  # 0, 1 or 2 powers of 1/c
+        cov = np.asarray(res.covariance, np.float64) * (1 / c[:, None, None]) ** (2 - power)[None]
+        want = np.asarray(ref.covariance, np.float64)
+        keep = power > 0
+        assert_close(cov[:, keep], want[:, keep], rtol=1e-3, atol=1e-4 * float(np.max(np.abs(want))))
+
+
+def _repeated_points(rng, n, m):
+    """Problems with outliers and integer weights, and the same problems with each point repeated
+    its weight's number of times (padded with zero-weight rows to one length: one batch)."""
+    src, tgt = _outlier_batch(rng, n, m)
+    w = rng.integers(1, 4, size=(n, m))
+    rows = [np.repeat(np.arange(m), w[k]) for k in range(n)]
+    index = np.stack([np.pad(r, (0, 3 * m - len(r))) for r in rows])
+    ones = np.stack([np.pad(np.ones(len(r)), (0, 3 * m - len(r))) for r in rows])
+    return src, tgt, w, index, ones
+
+
+@pytest.mark.parametrize("solver", ["closed", "levenberg-marquardt", "jaxopt-gauss-newton"])
+def test_a_robust_fits_weight_counts_as_repeating_the_point(solver):
+    # Regression: the iterative robust fits minimised Σ ρ(wᵢ eᵢ), not the documented
+    # Σ wᵢ ρ(eᵢ) that IRLS minimises, so the solvers disagreed wherever w ≠ 1 (1e-3 rad for
+    # weights in [0.5, 1.5]; ~1e-2 here) and the answer moved when all weights were scaled, every
+    # fit still "converged". Oracle: an integer weight is the point repeated that many times.
+    src, tgt, w, index, ones = _repeated_points(np.random.default_rng(44), 8, 24)
+    take = lambda x: np.take_along_axis(x, index[..., None], axis=1)  # noqa: E731
+    f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
+    fit = functools.partial(jq.fit.pose, loss="cauchy", loss_scale=0.1, solver=solver, irls_steps=40)
+    weighted = fit(f32(src), f32(tgt), f32(w))
+    repeated = fit(f32(take(src)), f32(take(tgt)), f32(ones))
+    scaled = fit(f32(src), f32(tgt), f32(1e20 * w))
+    for res in (weighted, repeated, scaled):
+        assert np.all(np.asarray(res.converged))
+    assert float(jnp.max(jq.angle_between(weighted.quaternion, repeated.quaternion))) < 2e-5
+    assert float(jnp.max(jq.angle_between(weighted.quaternion, scaled.quaternion))) < 2e-5
+    assert_close(weighted.translation, repeated.translation, atol=2e-5)
+
+
+def test_a_trajectory_fits_weight_counts_as_repeating_the_observation(x64):
+    # Regression: as above (Σ ρ(wᵢ eᵢ) for Σ wᵢ ρ(eᵢ): ~1e-2 rad apart), and weights times 1e-20
+    # stopped at the start, keys 0.47 rad off, "converged" (the solver's tests are absolute).
+    # float64: without a Newton certificate, float32 keys stop ~1e-4 rad from the optimum.
+    n, m = 8, 24
+    src, tgt, w, index, ones = _repeated_points(np.random.default_rng(44), n, m)
+    tgt = tgt - 0.3  # one rotation observed over time, without the batch's translation: both keys are it
+    take = lambda x: np.take_along_axis(x, index[..., None], axis=1)  # noqa: E731
+    times = np.tile(np.linspace(0.0, 1.0, m), (n, 1))
+    fit = jax.vmap(lambda t, a, b, wt: jq.fit.trajectory(jnp.array([0.0, 1.0]), t, a, b, wt, loss="cauchy",
+                                                         loss_scale=0.3))
+    weighted = fit(times, src, tgt, w.astype(float))
+    repeated = fit(np.take_along_axis(times, index, axis=1), take(src), take(tgt), ones)
+    scaled = fit(times, src, tgt, 1e-20 * w)
+    for res in (weighted, repeated, scaled):
+        assert np.all(np.asarray(res.converged))
+    assert float(jnp.max(jq.angle_between(weighted.keys, repeated.keys))) < 1e-8
+    assert float(jnp.max(jq.angle_between(weighted.keys, scaled.keys))) < 1e-8
+
+
 def test_zero_points_and_covariance():
     # Regressions: fit.rotation on (0, 3) points raised IndexError; covariance=True raised
     # ZeroDivisionError.

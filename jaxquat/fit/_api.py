@@ -62,6 +62,15 @@ def _start(fn, init, batch, dtype):
     return init / jnp.sqrt(jnp.sum(init * init, axis=-1, keepdims=True))
 
 
+def _loss_scale(fn, loss_scale, batch, dtype):
+    """`loss_scale`, a scalar or one per problem (its shape broadcasts to the batch shape)."""
+    loss_scale = jnp.asarray(loss_scale, dtype)
+    if batch_shape(fn, source=batch, loss_scale=loss_scale.shape) != tuple(batch):
+        raise ValueError(f"jaxquat.{fn}: `loss_scale` must be a scalar or have a shape that broadcasts to the "
+                         f"problems' {tuple(batch)}, got shape {tuple(loss_scale.shape)}.")
+    return loss_scale
+
+
 def _upcast(dtype):
     """float16/bfloat16 fits compute in float32 (their eps makes every tolerance and degeneracy
     test meaningless, and coordinates of a few hundred overflow their squares)."""
@@ -87,9 +96,10 @@ def _batched(fn, spec_of, *args):
     return local(*args)
 
 
-def _iterate(source, target, w, q, t, s, opts):
+def _iterate(source, target, w, q, t, s, loss_scale, opts):
     """Robust losses: vmap the per-point single-problem solver over the flattened batch."""
-    return _batched(lambda *a: _iterative.solve_one(*a, **opts), source, source, target, w, q, t, s)
+    one = lambda *a: _iterative.solve_one(*a[:-1], loss_scale=a[-1], **opts)  # noqa: E731
+    return _batched(one, source, source, target, w, q, t, s, loss_scale)
 
 
 def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_scale, irls_steps, init,
@@ -103,8 +113,9 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
     source, target, w = (x.astype(work) for x in _drop_padding(source, target, w))
     if init is not None:
         init = _start(f"fit.{fn}", init, source.shape[:-2], work)
+    loss_scale = _loss_scale(f"fit.{fn}", loss_scale, source.shape[:-2], work)
     result = _solve(source, target, w, translation=translation, scale=scale, solver=solver, loss=loss,
-                    loss_scale=jnp.asarray(loss_scale, work), irls_steps=irls_steps, init=init, max_steps=max_steps,
+                    loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps,
                     rtol=rtol, atol=atol, covariance=covariance, weighted=weights is not None)
     if residuals:  # from the inputs as given: a NaN-padded row shows NaN here, never a made-up value
         q, t, s = (x.astype(dtype) for x in result[:3])
@@ -130,13 +141,23 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
     rtol = _default_tol(dtype) if rtol is None else rtol
     atol = _default_tol(dtype) if atol is None else atol
     iterative = solver != "closed"
+    # Every solver runs on the points times 1/unit (a power of two near their largest coordinate:
+    # exact), so that no second moment or squared residual overflows or flushes to zero; t, rms
+    # and the covariance are scaled back. Least squares: the unit comes out of the moments' pass.
     if loss is None:
-        m = _closed.moments(source, target, w, translation=translation)
+        m = _closed.moments(source, target, w, translation=translation, weighted=weighted)
+        unit = m.unit
         q, t, s, degenerate = _closed.solve_moments(m, translation=translation, scale=scale)
         steps = jnp.zeros_like(q[..., 0], jnp.int32)
     else:
-        q, t, s, degenerate = _closed.irls(source, target, w, translation=translation, scale=scale,
-                                           loss=loss, loss_scale=loss_scale, rounds=irls_steps)
+        unit = _closed.power_of_two(jnp.maximum(jnp.max(jnp.abs(source), axis=(-2, -1)),
+                                                jnp.max(jnp.abs(target), axis=(-2, -1))))
+    inv = 1 / unit
+    scaled = lambda x: x * inv[..., None, None]  # noqa: E731
+    if loss is not None:
+        q, t, s, degenerate = _closed.irls(scaled(source), scaled(target), w, translation=translation, scale=scale,
+                                           loss=loss, loss_scale=loss_scale * inv, rounds=irls_steps)
+        t = t * unit[..., None]
         steps = jnp.full_like(q[..., 0], irls_steps, jnp.int32)
     converged = jnp.ones_like(q[..., 0], bool)
     poisoned = jnp.zeros(q.shape[:-1], bool)
@@ -153,13 +174,15 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
         q = jnp.where(q[..., :1] < 0, -q, q)
         t = _closed.translation_of(q, s, m) if translation else t
     elif iterative:
-        opts = dict(translation=translation, scale=scale, loss=loss, loss_scale=loss_scale, solver=solver,
-                    rtol=rtol, atol=atol, max_steps=max_steps)
-        q, t, s, converged, steps = _iterate(source, target, w, q, t, s, opts)
+        opts = dict(translation=translation, scale=scale, loss=loss, solver=solver, rtol=rtol, atol=atol,
+                    max_steps=max_steps)
+        q, t, s, converged, steps = _iterate(scaled(source), scaled(target), w, q, t * inv[..., None], s,
+                                             loss_scale * inv, opts)
+        t = t * unit[..., None]
         q = jnp.where(q[..., :1] < 0, -q, q)
-    r = _closed.residuals(q, t, s, source, target)
+    r = _closed.residuals(q, t * inv[..., None], s, scaled(source), scaled(target))
     wsum = jnp.sum(w, axis=-1)
-    rms = jnp.sqrt(jnp.sum(w * jnp.sum(r * r, axis=-1), axis=-1) / jnp.where(wsum > 0, wsum, 1.0))
+    rms = unit * jnp.sqrt(jnp.sum(w * jnp.sum(r * r, axis=-1), axis=-1) / jnp.where(wsum > 0, wsum, 1.0))
     # Invalid options or data that could not raise (traced): negative weights, loss_scale <= 0 or NaN.
     # Without weights, `w` is a constant of ones and XLA constant-folds `any(w < 0)` over the whole
     # batch at compile time (1.4 s at 10⁴ × 100, 6.5 s at 10⁵): skip the test it cannot fail.
@@ -172,8 +195,12 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
         batch = q.shape[:-1]
         flat = lambda x: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
         one = lambda *a: _iterative.covariance_one(*a, translation=translation, scale=scale)  # noqa: E731
-        cov = jax.vmap(one)(*(flat(x) for x in (q, t, s, source, target, w)))
-        cov = nan(jnp.where(degenerate[..., None, None], jnp.nan, cov.reshape(batch + cov.shape[1:])))
+        cov = jax.vmap(one)(*(flat(x) for x in (q, t * inv[..., None], s, scaled(source), scaled(target), w)))
+        cov = cov.reshape(batch + cov.shape[1:])
+        if translation:  # back to the caller's units: the translation's rows and columns times the unit
+            d = jnp.where(jnp.arange(cov.shape[-1]) // 3 == 1, unit[..., None], jnp.ones_like(unit)[..., None])
+            cov = d[..., :, None] * cov * d[..., None, :]
+        cov = nan(jnp.where(degenerate[..., None, None], jnp.nan, cov))
     # Never converged=True beside a NaN answer (jaxopt's Gauss-Newton reported success on NaN).
     finite = lambda x, k: jnp.all(jnp.isfinite(x), axis=tuple(range(x.ndim - k, x.ndim)))  # noqa: E731
     converged = converged & finite(q, 1) & finite(t, 1) & finite(s, 0) & finite(rms, 0)
@@ -225,7 +252,9 @@ _COMMON_DOC = """
         loss: None (least squares) or a robust loss `"huber"`, `"cauchy"`, `"geman-mcclure"`
             with scale `loss_scale` (residual length where points start to count less).
             Closed form: `irls_steps` rounds of reweighting; iterative: robust residuals.
-            `loss_scale` must be > 0 and `irls_steps` an int ≥ 0 (`ValueError`; a traced
+            `loss_scale` is a scalar or an array of one per problem (its shape broadcasts to the
+            batch shape); it is traced, not static, so every value runs the same compiled
+            program. It must be > 0 and `irls_steps` an int ≥ 0 (`ValueError`; a traced
             `loss_scale` ≤ 0 or NaN gives NaN outputs and `converged=False`).
         init: optional `(..., 4)` starting rotation for an iterative solver (normalised first;
             its batch shape must broadcast to the problems'). With `solver="closed"` it is a
@@ -239,6 +268,9 @@ _COMMON_DOC = """
             solver met its test and H has no negative curvature (an answer away from the
             optimum, e.g. a scale fit collapsed to s = 0 from a start over 90° off, is never
             converged).
+            Every solver works on the points times `2⁻ᵏ`, a power of two near their largest
+            coordinate (exact; undone for t, rms and the covariance), so the answer and its
+            flags are the same at every coordinate scale, 1e±30 in float32 included.
         covariance: also return the tangent-space covariance (see `FitResult`).
         residuals: also return the `(..., M, 3)` residual vectors.
         throw: raise (via `eqx.error_if`) if any problem is degenerate or unconverged. Under
@@ -273,7 +305,8 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
         0.5 True False
     """
     irls_steps = _check_options("rotation", solver, weights, loss_scale, irls_steps, init)
-    source, target, weights, init = as_arrays(source, target, weights, init)
+    # `loss_scale` an array, not a static float: one compiled program for every value
+    source, target, weights, init, loss_scale = as_arrays(source, target, weights, init, loss_scale)
     return _fit_jit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
                 covariance=covariance, residuals=residuals, throw=throw)
@@ -298,7 +331,8 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
         (1000, 4) True
     """
     irls_steps = _check_options("pose", solver, weights, loss_scale, irls_steps, init)
-    source, target, weights, init = as_arrays(source, target, weights, init)
+    # `loss_scale` an array, not a static float: one compiled program for every value
+    source, target, weights, init, loss_scale = as_arrays(source, target, weights, init, loss_scale)
     return _fit_jit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
                 loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
                 covariance=covariance, residuals=residuals, throw=throw)

@@ -20,6 +20,7 @@ correct for isotropic point sets, where autodiff through `eigh`/`svd` is NaN.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -33,14 +34,16 @@ from . import _robust
 
 class Moments(NamedTuple):
     """Weighted moments of one or a batch of problems: everything a least-squares fit reads
-    from the points. `a`, `b` are the source and target points, centred on their weighted
-    centroids for a pose (about the origin for a rotation)."""
+    from the points, in units of `unit` (the points times `1/unit`, an exact rescaling, so that
+    the second moments neither overflow nor flush to zero). `a`, `b` are the source and target
+    points, centred on their weighted centroids for a pose (about the origin for a rotation)."""
 
+    unit: jax.Array  # (...)        a power of two within 2× of the largest coordinate (`power_of_two`)
     wsum: jax.Array  # (...)        Σ wᵢ
-    mu_a: jax.Array  # (..., 3)     Σ wᵢ sourceᵢ / Σ wᵢ (zeros for a rotation)
+    mu_a: jax.Array  # (..., 3)     Σ wᵢ sourceᵢ / Σ wᵢ / unit (zeros for a rotation)
     mu_b: jax.Array  # (..., 3)
-    caa: jax.Array  # (..., 3, 3)  Σ wᵢ aᵢ aᵢᵀ
-    cab: jax.Array  # (..., 3, 3)  Σ wᵢ aᵢ bᵢᵀ
+    caa: jax.Array  # (..., 3, 3)  Σ wᵢ aᵢ aᵢᵀ / unit²
+    cab: jax.Array  # (..., 3, 3)  Σ wᵢ aᵢ bᵢᵀ / unit²
 
 
 @jax.custom_jvp
@@ -80,46 +83,110 @@ def _outer(u, v):
     return jnp.stack([jnp.stack([u[i] * v[j] for j in range(3)], axis=-1) for i in range(3)], axis=-2)
 
 
-def moments(source, target, w, *, translation: bool) -> Moments:
-    """Weighted centroids (one pass over the points), then the centred second moments (a second pass).
+def power_of_two(big):
+    """`2ᵏ` with `big < 2ᵏ ≤ 2 big` (exact to divide by); 1 where `big` is 0 or not finite."""
+    big = jax.lax.stop_gradient(big)
+    usable = (big > 0) & jnp.isfinite(big)
+    return jnp.where(usable, jnp.ldexp(jnp.ones_like(big), jnp.frexp(jnp.where(usable, big, 1.0))[1]), 1.0)
 
-    Centring first keeps float32 accurate for points far from the origin (moments about the
-    origin minus the centroid's outer product cancel catastrophically). The second pass also
-    sums the centred points themselves, rᵃ = Σ wᵢ aᵢ (0 but for the centroid's rounding), and
-    corrects with it — the corrected two-pass algorithm (Chan, Golub & LeVeque 1983):
-    ā += rᵃ/W, Caa −= rᵃ rᵃᵀ/W, Cab −= rᵃ rᵇᵀ/W, exact for any centroid error.
+
+def moments(source, target, w, *, translation: bool, weighted: bool = True) -> Moments:
+    """Weighted moments (`Moments`) in the points' own units where they are representable, else
+    (a `lax.cond` over the batch) in units of `power_of_two` of the largest |coordinate|.
+
+    The second moments are quadratic in the coordinates: in float32 they overflow for
+    coordinates of ~1e19 and flush to zero below ~1e-19 (a well-posed fit became NaN, or
+    "degenerate" with a wrong rotation). Rescaling every problem would cost a pass over the
+    points to find its largest coordinate (+25–40 % for the closed form at 10⁴ × 100), so that
+    pass and the rescaled moments run only when some problem's moments fall outside
+    `_representable` (under `vmap` both branches run). `weighted=False`: `w` is ones, which the
+    fallback makes itself rather than take as an operand (a cond materialises its operands).
     """
+    wsum, mu, sums = _sums_in_units(source, target, w, None, translation)
+    ones = lambda: w if weighted else jnp.ones_like(source[..., 0])  # noqa: E731  (`*_like`: sharded as the batch)
+
+    def rescaled():
+        x = [source, target]
+        if translation:  # the spread about the centroids sets the unit
+            x = [source - jnp.stack(mu[:3], axis=-1)[..., None, :], target - jnp.stack(mu[3:], axis=-1)[..., None, :]]
+        big = jnp.maximum(*(jnp.max(jnp.abs(jnp.where(ones()[..., None] > 0, v, 0.0)), axis=(-2, -1)) for v in x))
+        unit = power_of_two(big)
+        return (unit,) + _sums_in_units(source, target, ones(), unit, translation)[1:]
+
+    unit, mu, sums = jax.lax.cond(jnp.all(_representable(wsum, sums)), lambda: (jnp.ones_like(wsum), mu, sums),
+                                  rescaled)
+    return _assemble(unit, wsum, mu, sums, translation)
+
+
+def _representable(wsum, sums):
+    """Per problem: the second moments are finite and their scale leaves headroom both ways for
+    the eigen-solver's products (`2^±(maxexp/2 − 8)`: 1e±17 in float32, 1e±151 in float64);
+    zero only without weight."""
+    info = jnp.finfo(wsum.dtype)
+    hi = 2.0 ** (info.maxexp // 2 - 8)
+    spread = sums[0] + sums[3] + sums[5]  # tr Caa (before the centroid correction: ≥ 0 either way)
+    cross = functools.reduce(jnp.maximum, [jnp.abs(x) for x in sums[6:15]])
+    return ((wsum <= 0) | ((spread >= 1 / hi) & (spread <= hi))) & (cross <= hi)  # NaN: False
+
+
+def _sums_in_units(source, target, w, unit, translation):
+    """`(Σ w, centroids (6, in units of `unit`), second-moment sums)` of the points times
+    `1/unit` (`unit` None: 1, the points as given): the passes over the points (see `_assemble`)."""
+    inv = (1 / unit)[..., None] if unit is not None else None
+    scaled = (lambda x: x * inv) if unit is not None else (lambda x: x)  # noqa: E731
     sc = [source[..., i] for i in range(3)]
     tc = [target[..., i] for i in range(3)]
     if translation:
-        first = _sums([w] + [w * x for x in sc + tc])
-        wsum = first[0]
+        wsum, *first = _sums([w] + [w * x for x in sc + tc])
         wsafe = jnp.where(wsum > 0, wsum, 1.0)
-        mu = [x / wsafe for x in first[1:]]
-        ac = [sc[i] - mu[i][..., None] for i in range(3)]
-        bc = [tc[i] - mu[3 + i][..., None] for i in range(3)]
+        mu = [x / wsafe for x in first]
+        ac = [scaled(sc[i] - mu[i][..., None]) for i in range(3)]
+        bc = [scaled(tc[i] - mu[3 + i][..., None]) for i in range(3)]
+        mu = [x * inv[..., 0] for x in mu] if unit is not None else mu
     else:
         wsum = jnp.sum(w, axis=-1)
-        ac, bc = sc, tc
+        ac, bc = [scaled(x) for x in sc], [scaled(x) for x in tc]
+        mu = []
     wa = [w * x for x in ac]
     pairs = [(i, j) for i in range(3) for j in range(i, 3)]
     sums = _sums([wa[i] * ac[j] for i, j in pairs] + [wa[i] * bc[j] for i in range(3) for j in range(3)]
                  + ((wa + [w * x for x in bc]) if translation else []))
-    caa = [[None] * 3 for _ in range(3)]
-    for k, (i, j) in enumerate(pairs):
-        caa[i][j] = caa[j][i] = sums[k]
-    caa = jnp.stack([jnp.stack(row, axis=-1) for row in caa], axis=-2)
-    cab = jnp.stack([jnp.stack(sums[6 + 3 * i:9 + 3 * i], axis=-1) for i in range(3)], axis=-2)
+    return wsum, mu, sums
+
+
+def _assemble(unit, wsum, mu, sums, translation) -> Moments:
+    """`Moments` from the sums. A pose: the weighted centroids come from a first pass over the
+    points, the centred second moments from a second. Centring first keeps float32 accurate for
+    points far from the origin (moments about the origin minus the centroid's outer product
+    cancel catastrophically). The second pass also sums the centred points themselves,
+    rᵃ = Σ wᵢ aᵢ (0 but for the centroid's rounding), and corrects with it — the corrected
+    two-pass algorithm (Chan, Golub & LeVeque 1983): ā += rᵃ/W, Caa −= rᵃ rᵃᵀ/W,
+    Cab −= rᵃ rᵇᵀ/W, exact for any centroid error. (The centroids' sums are in the points' own
+    units: they overflow only for coordinates beyond ~`finfo.max / Σ wᵢ`.) A rotation: one
+    pass, about the origin."""
+    caa, cab = _matrices(sums)
     if not translation:
-        zero = jnp.zeros_like(source[..., 0, :])
-        return Moments(wsum, zero, zero, caa, cab)
+        zero = jnp.zeros_like(jnp.stack([wsum] * 3, axis=-1))  # `*_like`: keeps the batch's sharding
+        return Moments(unit, wsum, zero, zero, caa, cab)
+    wsafe = jnp.where(wsum > 0, wsum, 1.0)
     ra, rb = sums[15:18], sums[18:21]
     ea, eb = [x / wsafe for x in ra], [x / wsafe for x in rb]
     caa = caa - _outer(ra, ea)
     cab = cab - _outer(ra, eb)
     mu_a = jnp.stack([mu[i] + ea[i] for i in range(3)], axis=-1)
     mu_b = jnp.stack([mu[3 + i] + eb[i] for i in range(3)], axis=-1)
-    return Moments(wsum, mu_a, mu_b, caa, cab)
+    return Moments(unit, wsum, mu_a, mu_b, caa, cab)
+
+
+def _matrices(sums):
+    """Caa (symmetric, from its 6 upper entries) and Cab (9 entries) from the moments' sums."""
+    pairs = [(i, j) for i in range(3) for j in range(i, 3)]
+    caa = [[None] * 3 for _ in range(3)]
+    for k, (i, j) in enumerate(pairs):
+        caa[i][j] = caa[j][i] = sums[k]
+    caa = jnp.stack([jnp.stack(row, axis=-1) for row in caa], axis=-2)
+    cab = jnp.stack([jnp.stack(sums[6 + 3 * i:9 + 3 * i], axis=-1) for i in range(3)], axis=-2)
+    return caa, cab
 
 
 def _is_degenerate(c, wsum, lam, gap):
@@ -144,8 +211,9 @@ def is_collinear(c):
 
 
 def translation_of(q, s, m: Moments):
-    """`t = b̄ − s R ā`: the optimal translation for a rotation and scale (exact, not fitted)."""
-    return m.mu_b - s[..., None] * rotate(q, m.mu_a)
+    """`t = b̄ − s R ā`: the optimal translation for a rotation and scale (exact, not fitted), in
+    the points' own units."""
+    return m.unit[..., None] * (m.mu_b - s[..., None] * rotate(q, m.mu_a))
 
 
 def solve_moments(m: Moments, *, translation: bool, scale: bool):
@@ -157,7 +225,7 @@ def solve_moments(m: Moments, *, translation: bool, scale: bool):
         s = lam / jnp.where(spread > 0, spread, 1.0)
     else:
         s = jnp.ones_like(q[..., 0])
-    t = translation_of(q, s, m) if translation else m.mu_b
+    t = translation_of(q, s, m) if translation else m.mu_b  # zeros for a rotation
     return q, t, s, _is_degenerate(m.caa, m.wsum, lam, gap)
 
 
@@ -185,7 +253,7 @@ def irls(source, target, w, *, translation, scale, loss, loss_scale, rounds):
     def round_(fit, _):
         q, t, s, _ = fit
         e = jnp.sum(residuals(q, t, s, source, target) ** 2, axis=-1)
-        w_round = w * _robust.weight(loss, e, loss_scale)
+        w_round = w * _robust.weight(loss, e, jnp.asarray(loss_scale)[..., None])  # per problem
         return solve(source, target, w_round, translation=translation, scale=scale), None
 
     if rounds:

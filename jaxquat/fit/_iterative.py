@@ -60,11 +60,13 @@ def _residual_fn(translation, scale, loss):
     def residual(y, args):
         q0, t0, s0, source, target, w, *loss_scale = args
         q, t, s = _unpack(y, q0, t0, s0, translation, scale)
-        r = _sqrt_weight(w)[:, None] * _closed.residuals(q, t, s, source, target)
+        r = _closed.residuals(q, t, s, source, target)
+        # squares summing to Σ wᵢ ρ(eᵢ), with eᵢ the unweighted ‖rᵢ‖² (ρ of the weighted square,
+        # ρ(wᵢ eᵢ), was a different objective: IRLS and the docs weight the loss, not its argument)
+        factor = _sqrt_weight(w)
         if loss is not None:
-            e = jnp.sum(r * r, axis=-1)
-            r = r * jnp.sqrt(_robust.ratio(loss, e, loss_scale[0]))[:, None]
-        return r.reshape(-1)
+            factor = factor * jnp.sqrt(_robust.ratio(loss, jnp.sum(r * r, axis=-1), loss_scale[0]))
+        return (factor[:, None] * r).reshape(-1)
 
     return residual
 
@@ -145,6 +147,10 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     unit = jax.lax.stop_gradient(_unit_length(source, target, w, opts["translation"]))
     opts = dict(opts, loss_scale=opts["loss_scale"] / unit)
     source, target, t0 = source / unit, target / unit, t0 / unit
+    # and weights relative to the largest (a power of two, exact): the objective Σ wᵢ ρᵢ scales with
+    # them, its optimum does not, and the tolerances are absolute (Cauchy, float32: weights times
+    # 1e20 left every fit unconverged; times 1e-20, fits 8e-4 rad off were converged)
+    w = w / _closed.power_of_two(jnp.max(jnp.where(w > 0, w, 0.0), initial=0.0))
     q, t, s, _, steps1 = _solve_in_chart(source, target, w, q0, t0, s0, **opts)
     q, t, s, converged, steps2 = _solve_in_chart(source, target, w, q, t, s, **opts)
     # a minimiser that ended above its start's cost (beyond rounding) did not find the minimum it started in

@@ -16,6 +16,7 @@ from .._rotvec import from_rotvec, to_rotvec
 from .._shapes import as_arrays, float_dtype
 from . import _robust
 from ._api import rotation
+from ._closed import power_of_two
 from ._compile import fit_jit
 from ._iterative import _sqrt_weight
 
@@ -77,6 +78,8 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
     check_positive("fit.trajectory", "loss_scale", loss_scale)
     if is_concrete(smoothness) and not np.all(np.asarray(smoothness) >= 0):
         raise ValueError(f"jaxquat.fit.trajectory: `smoothness` must be >= 0 (and not NaN), got {smoothness!r}.")
+    # arrays, not static floats: one compiled program for every value (a sweep compiled once per value)
+    loss_scale, smoothness = as_arrays(loss_scale, smoothness)
     return _trajectory_jit(key_times, times, source, target, weights, init=init, method=method, smoothness=smoothness,
                            loss=loss, loss_scale=loss_scale, max_steps=max_steps, rtol=rtol, atol=atol)
 
@@ -122,6 +125,14 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     source, target = (jnp.where(drop[:, None], 0.0, x) for x in (source, target))
     weights = jnp.where(drop, 0.0, weights)
     loss_scale, smoothness = jnp.asarray(loss_scale, dtype), jnp.asarray(smoothness, dtype)
+    raw = (weights, loss_scale, smoothness)
+    # In units of the largest coordinate and the largest weight (powers of two: exact), as fit.pose:
+    # the solver's tolerances are absolute (weights times 1e-20 stopped at the start, keys 0.47 rad
+    # off, "converged"). The smoothness term is in rotation units, so √λ is divided by both.
+    unit = power_of_two(jnp.maximum(jnp.max(jnp.abs(source), initial=0.0), jnp.max(jnp.abs(target), initial=0.0)))
+    heavy = power_of_two(jnp.max(weights, initial=0.0))
+    source, target, weights, loss_scale = source / unit, target / unit, weights / heavy, loss_scale / unit
+    root_smoothness = jnp.sqrt(jnp.where(smoothness >= 0, smoothness, 0.0)) / unit / jnp.sqrt(heavy)
     tol = float(jnp.finfo(dtype).eps) ** 0.75
     q0 = _initial_keys(key_times, times, source, target, weights) if init is None else normalize(init)
     q0 = jax.lax.stop_gradient(q0)
@@ -132,12 +143,14 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     def residual(y, args):
         src, tgt, w = args
         q = interpolate(key_times, keys_of(y), times, method=method)
-        r = _sqrt_weight(w)[:, None] * (rotate(q, src) - tgt)
+        r = rotate(q, src) - tgt
+        factor = _sqrt_weight(w)  # squares summing to Σ wᵢ ρ(eᵢ), eᵢ unweighted (not ρ(wᵢ eᵢ))
         if loss is not None:
-            r = r * jnp.sqrt(_robust.ratio(loss, jnp.sum(r * r, axis=-1), loss_scale))[:, None]
+            factor = factor * jnp.sqrt(_robust.ratio(loss, jnp.sum(r * r, axis=-1), loss_scale))
+        r = factor[:, None] * r
         k = keys_of(y)
         steps = to_rotvec(multiply(k[1:], conjugate(k[:-1])))
-        smooth = jnp.sqrt(smoothness) * (steps[1:] - steps[:-1])
+        smooth = root_smoothness * (steps[1:] - steps[:-1])
         return jnp.concatenate([r.reshape(-1), smooth.reshape(-1)])
 
     solver = optx.LevenbergMarquardt(rtol=tol if rtol is None else rtol, atol=tol if atol is None else atol)
@@ -147,7 +160,8 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     q = interpolate(key_times, keys, times, method=method)
     e = jnp.sum((rotate(q, source) - target) ** 2, axis=-1)
     wsum = jnp.sum(weights)
-    rms = jnp.sqrt(jnp.sum(weights * e) / jnp.where(wsum > 0, wsum, 1.0))
+    rms = unit * jnp.sqrt(jnp.sum(weights * e) / jnp.where(wsum > 0, wsum, 1.0))
+    weights, loss_scale, smoothness = raw
     # Values that could not raise here (traced): unsorted or NaN key times, negative weights,
     # loss_scale <= 0, smoothness < 0. No answer then, and never converged=True beside a NaN.
     valid = increasing(key_times) & ~jnp.any(weights < 0) & (loss_scale > 0) & (smoothness >= 0)
