@@ -449,15 +449,18 @@ def test_a_trajectory_fits_weight_counts_as_repeating_the_observation(x64):
     tgt = tgt - 0.3  # one rotation observed over time, without the batch's translation: both keys are it
     take = lambda x: np.take_along_axis(x, index[..., None], axis=1)  # noqa: E731
     times = np.tile(np.linspace(0.0, 1.0, m), (n, 1))
-    fit = jax.vmap(lambda t, a, b, wt: jq.fit.trajectory(jnp.array([0.0, 1.0]), t, a, b, wt, loss="cauchy",
-                                                         loss_scale=0.3))
-    weighted = fit(times, src, tgt, w.astype(float))
-    repeated = fit(np.take_along_axis(times, index, axis=1), take(src), take(tgt), ones)
-    scaled = fit(times, src, tgt, 1e-20 * w)
-    for res in (weighted, repeated, scaled):
+    fit = jax.vmap(lambda t, a, b, wt, c: jq.fit.trajectory(jnp.array([0.0, 1.0]), t, a, b, wt, loss="cauchy",
+                                                            loss_scale=c))
+    c = np.full(n, 0.3)
+    weighted = fit(times, src, tgt, w.astype(float), c)
+    repeated = fit(np.take_along_axis(times, index, axis=1), take(src), take(tgt), ones, c)
+    scaled = fit(times, src, tgt, 1e-20 * w, c)
+    far = fit(times, 1e160 * src, 1e160 * tgt, w.astype(float), 1e160 * c)  # squares beyond float64's range
+    for res in (weighted, repeated, scaled, far):
         assert np.all(np.asarray(res.converged))
-    assert float(jnp.max(jq.angle_between(weighted.keys, repeated.keys))) < 1e-8
-    assert float(jnp.max(jq.angle_between(weighted.keys, scaled.keys))) < 1e-8
+    for res in (repeated, scaled, far):
+        assert float(jnp.max(jq.angle_between(weighted.keys, res.keys))) < 1e-8
+    assert_close(far.rms / 1e160, weighted.rms, atol=0, rtol=1e-9)
 
 
 def test_zero_points_and_covariance():
