@@ -409,6 +409,22 @@ def test_fits_are_the_same_at_extreme_coordinate_scales(solver, loss):
         assert_close(cov[:, keep], want[:, keep], rtol=1e-3, atol=1e-4 * float(np.max(np.abs(want))))
 
 
+def test_robust_fits_on_a_flat_objective_are_converged_only_near_its_minimum(x64):
+    # Regression: fitting a rotation to data with an unmodelled translation puts every residual in
+    # the Cauchy loss's tail, where the objective is flat and the solvers' relative tests stopped
+    # early: float32 fits were "converged" up to 0.11 rad from the minimum (63 of 200). Now a
+    # Newton step > √atol (2.5e-3 in float32) at the answer, with H definite, is not converged.
+    rng = np.random.default_rng(43)
+    src, tgt = _outlier_batch(rng, 200, 20)
+    kw = dict(loss="cauchy", loss_scale=0.1, solver="levenberg-marquardt")
+    best = jq.fit.rotation(jnp.asarray(src), jnp.asarray(tgt), rtol=1e-14, atol=1e-14, max_steps=1000, **kw)
+    res = jq.fit.rotation(jnp.asarray(src, jnp.float32), jnp.asarray(tgt, jnp.float32), **kw)
+    err = np.asarray(jq.angle_between(res.quaternion.astype(jnp.float64), best.quaternion))
+    converged = np.asarray(res.converged) & np.asarray(best.converged)
+    assert converged.mean() > 0.9, converged.mean()
+    assert err[converged].max() < 2 * 2.5e-3, err[converged].max()
+
+
 def _repeated_points(rng, n, m):
     """Problems with outliers and integer weights, and the same problems with each point repeated
     its weight's number of times (padded with zero-weight rows to one length: one batch)."""

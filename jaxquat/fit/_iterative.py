@@ -140,6 +140,7 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
         # optimistix 0.1.0 builds Levenberg–Marquardt's damping in float64 whenever x64 is on,
         # which breaks its linear solve for float32 data: solve in float64, return float32.
         up = tuple(jnp.asarray(x, jnp.float64) for x in (source, target, w, q0, t0, s0))
+        opts = dict(opts, loss_scale=jnp.asarray(opts["loss_scale"], jnp.float64))  # an array now, not a weak float
         q, t, s, converged, steps = solve_one(*up, **opts)
         return q.astype(dtype), t.astype(dtype), s.astype(dtype), converged, steps
     # in units of the points' spread, so that the solvers' tolerances and the certificate mean the
@@ -259,19 +260,27 @@ def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, 
         y, converged, steps = _run(residual, y0, args, solver, rtol, atol, max_steps)
     stationary = _stationary(residual, y, args, atol)
     q, t, s = _unpack(y, *args[:3], translation, scale)
-    return q, t, s, (converged | stationary) & _no_negative_curvature_at(residual, y, args), steps
+    return q, t, s, (converged | stationary) & _curvature_test(residual, y, args, atol), steps
 
 
-def _no_negative_curvature_at(residual, y, args):
-    """Whether ½‖r‖² has no negative curvature at `y` (`no_negative_curvature` of its Hessian).
+def _curvature_test(residual, y, args, atol):
+    """Whether ½‖r‖² has no negative curvature at `y` (`no_negative_curvature` of its Hessian H)
+    and, where H is positive definite, a Newton step ≤ √atol (`_iteration_tol`) from it.
 
     First-order tests alone passed answers that ran away to the flat tail of a robust loss: from
     2.5 rad starts with a Cauchy loss, Gauss–Newton stopped with the translation at ~1e10 (the
     gradient there ~1/‖t‖, the curvature negative) and reported 53 of 200 float32 problems
-    converged.
+    converged. And where the whole objective is flat (every residual in the loss's tail), the
+    solvers' relative tests stopped early: float32 fits "converged" up to 0.11 rad from the
+    minimum, which a Newton step sees (Cauchy, 200 problems: 63 for Levenberg–Marquardt, 56 for
+    BFGS beyond 1e-4 rad). A singular H (degenerate data) is left to the other tests.
     """
     y, args = jax.lax.stop_gradient((y, args))
-    return no_negative_curvature(jax.hessian(_objective(residual, args))(y))
+    objective = _objective(residual, args)
+    g, h = jax.grad(objective)(y), jax.hessian(objective)(y)
+    definite = jnp.all(jnp.diagonal(psd_cholesky(h)) > 0)
+    far = definite & (jnp.max(jnp.abs(psd_solve(h, g))) > _iteration_tol(atol))
+    return no_negative_curvature(h) & ~far
 
 
 # Least squares without a robust loss: the compressed problem.
