@@ -150,8 +150,7 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
         q, t, s, degenerate = _closed.solve_moments(m, translation=translation, scale=scale)
         steps = jnp.zeros_like(q[..., 0], jnp.int32)
     else:
-        unit = _closed.power_of_two(jnp.maximum(jnp.max(jnp.abs(source), axis=(-2, -1)),
-                                                jnp.max(jnp.abs(target), axis=(-2, -1))))
+        unit = _closed.coordinate_unit(source, target)
     inv = 1 / unit
     scaled = lambda x: x * inv[..., None, None]  # noqa: E731
     if loss is not None:

@@ -90,6 +90,13 @@ def power_of_two(big):
     return jnp.where(usable, jnp.ldexp(jnp.ones_like(big), jnp.frexp(jnp.where(usable, big, 1.0))[1]), 1.0)
 
 
+def coordinate_unit(source, target, axis=(-2, -1)):
+    """`power_of_two` of the largest |coordinate| of `source` and `target` over `axis`: the unit
+    the fits divide the points by (zero-weight rows must already be zeros)."""
+    return power_of_two(jnp.maximum(jnp.max(jnp.abs(source), axis=axis, initial=0.0),
+                                    jnp.max(jnp.abs(target), axis=axis, initial=0.0)))
+
+
 def moments(source, target, w, *, translation: bool, weighted: bool = True) -> Moments:
     """Weighted moments (`Moments`) in the points' own units where they are representable, else
     (a `lax.cond` over the batch) in units of `power_of_two` of the largest |coordinate|.
@@ -109,8 +116,7 @@ def moments(source, target, w, *, translation: bool, weighted: bool = True) -> M
         x = [source, target]
         if translation:  # the spread about the centroids sets the unit
             x = [source - jnp.stack(mu[:3], axis=-1)[..., None, :], target - jnp.stack(mu[3:], axis=-1)[..., None, :]]
-        big = jnp.maximum(*(jnp.max(jnp.abs(jnp.where(ones()[..., None] > 0, v, 0.0)), axis=(-2, -1)) for v in x))
-        unit = power_of_two(big)
+        unit = coordinate_unit(*(jnp.where(ones()[..., None] > 0, v, 0.0) for v in x))
         return (unit,) + _sums_in_units(source, target, ones(), unit, translation)[1:]
 
     unit, mu, sums = jax.lax.cond(jnp.all(_representable(wsum, sums)), lambda: (jnp.ones_like(wsum), mu, sums),

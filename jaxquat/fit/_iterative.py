@@ -190,16 +190,14 @@ def _unit_length(source, target, w, translation):
     weight = jnp.where(keep, w, 0.0)
     total = jnp.sum(weight)
 
-    def extent(x):
+    def centred(x):
         x = jnp.where(keep[:, None], x, 0.0)
         if translation:
             centre = jnp.sum(weight[:, None] * x, axis=0) / jnp.where(total > 0, total, 1.0)
             x = jnp.where(keep[:, None], x - centre[None, :], 0.0)
-        return jnp.max(jnp.abs(x), initial=0.0)
+        return x
 
-    big = jnp.maximum(extent(source), extent(target))
-    usable = (big > 0) & jnp.isfinite(big)
-    return jnp.where(usable, jnp.ldexp(jnp.ones_like(big), jnp.frexp(jnp.where(usable, big, 1.0))[1]), 1.0)
+    return _closed.coordinate_unit(centred(source), centred(target), axis=None)
 
 
 def _run(residual, y0, args, solver, rtol, atol, max_steps):
@@ -220,10 +218,15 @@ def _newton_polish(residual, y, args, tol):
     problem's `_polish`, here on the per-point residuals: H is p × p, p ≤ 7). The value moves only
     by a step ≤ tol with H positive definite; the derivative is there either way.
     """
+    step, definite, _ = _newton_step(residual, y, args)
+    return y + _derivative_step(step, definite, tol)
+
+
+def _newton_step(residual, y, args):
+    """`(−H⁻¹ g, H positive definite, H)` of ½‖r(y; args)‖² at `y`."""
     objective = _objective(residual, args)
     g, h = jax.grad(objective)(y), jax.hessian(objective)(y)
-    step = -psd_solve(h, g)
-    return y + _derivative_step(step, jnp.all(jnp.diagonal(psd_cholesky(h)) > 0), tol)
+    return -psd_solve(h, g), jnp.all(jnp.diagonal(psd_cholesky(h)) > 0), h
 
 
 def _derivative_step(step, definite, tol, converged=False):
@@ -275,12 +278,8 @@ def _curvature_test(residual, y, args, atol):
     minimum, which a Newton step sees (Cauchy, 200 problems: 63 for Levenberg–Marquardt, 56 for
     BFGS beyond 1e-4 rad). A singular H (degenerate data) is left to the other tests.
     """
-    y, args = jax.lax.stop_gradient((y, args))
-    objective = _objective(residual, args)
-    g, h = jax.grad(objective)(y), jax.hessian(objective)(y)
-    definite = jnp.all(jnp.diagonal(psd_cholesky(h)) > 0)
-    far = definite & (jnp.max(jnp.abs(psd_solve(h, g))) > _iteration_tol(atol))
-    return no_negative_curvature(h) & ~far
+    step, definite, h = _newton_step(residual, *jax.lax.stop_gradient((y, args)))
+    return no_negative_curvature(h) & ~(definite & (jnp.max(jnp.abs(step)) > _iteration_tol(atol)))
 
 
 # Least squares without a robust loss: the compressed problem.

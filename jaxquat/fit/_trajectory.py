@@ -16,7 +16,7 @@ from .._rotvec import from_rotvec, to_rotvec
 from .._shapes import as_arrays, float_dtype
 from . import _robust
 from ._api import rotation
-from ._closed import power_of_two
+from ._closed import coordinate_unit, power_of_two
 from ._compile import fit_jit
 from ._iterative import _sqrt_weight
 
@@ -129,7 +129,7 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     # In units of the largest coordinate and the largest weight (powers of two: exact), as fit.pose:
     # the solver's tolerances are absolute (weights times 1e-20 stopped at the start, keys 0.47 rad
     # off, "converged"). The smoothness term is in rotation units, so √λ is divided by both.
-    unit = power_of_two(jnp.maximum(jnp.max(jnp.abs(source), initial=0.0), jnp.max(jnp.abs(target), initial=0.0)))
+    unit = coordinate_unit(source, target, axis=None)
     heavy = power_of_two(jnp.max(weights, initial=0.0))
     source, target, weights, loss_scale = source / unit, target / unit, weights / heavy, loss_scale / unit
     root_smoothness = jnp.sqrt(jnp.where(smoothness >= 0, smoothness, 0.0)) / unit / jnp.sqrt(heavy)
