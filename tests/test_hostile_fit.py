@@ -409,20 +409,40 @@ def test_fits_are_the_same_at_extreme_coordinate_scales(solver, loss):
         assert_close(cov[:, keep], want[:, keep], rtol=1e-3, atol=1e-4 * float(np.max(np.abs(want))))
 
 
-def test_robust_fits_on_a_flat_objective_are_converged_only_near_its_minimum(x64):
-    # Regression: fitting a rotation to data with an unmodelled translation puts every residual in
-    # the Cauchy loss's tail, where the objective is flat and the solvers' relative tests stopped
-    # early: float32 fits were "converged" up to 0.11 rad from the minimum (63 of 200). Now a
-    # Newton step > √atol (2.5e-3 in float32) at the answer, with H definite, is not converged.
-    rng = np.random.default_rng(43)
-    src, tgt = _outlier_batch(rng, 200, 20)
-    kw = dict(loss="cauchy", loss_scale=0.1, solver="levenberg-marquardt")
-    best = jq.fit.rotation(jnp.asarray(src), jnp.asarray(tgt), rtol=1e-14, atol=1e-14, max_steps=1000, **kw)
-    res = jq.fit.rotation(jnp.asarray(src, jnp.float32), jnp.asarray(tgt, jnp.float32), **kw)
-    err = np.asarray(jq.angle_between(res.quaternion.astype(jnp.float64), best.quaternion))
-    converged = np.asarray(res.converged) & np.asarray(best.converged)
-    assert converged.mean() > 0.9, converged.mean()
-    assert err[converged].max() < 2 * 2.5e-3, err[converged].max()
+@functools.cache
+def _flat_objective():
+    """Rotations fitted to data with an unmodelled translation (Cauchy): every residual sits in
+    the loss's tail, where the objective is flat. With the minimum, from a float64 solve run to
+    1e-14 (the oracle: another solver's answer at tolerances no default reaches)."""
+    src, tgt = _outlier_batch(np.random.default_rng(43), 200, 20)
+    with jax.enable_x64(True):
+        best = jq.fit.rotation(jnp.asarray(src), jnp.asarray(tgt), loss="cauchy", loss_scale=0.1,
+                               solver="levenberg-marquardt", rtol=1e-14, atol=1e-14, max_steps=1000)
+        assert np.all(np.asarray(best.converged))
+        return src, tgt, np.asarray(best.quaternion)
+
+
+@pytest.mark.parametrize("solver", ["levenberg-marquardt", "bfgs", "jaxopt-levenberg-marquardt"])
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_robust_fits_on_a_flat_objective_are_converged_only_near_its_minimum(solver, dtype):
+    # Regressions: on a flat objective the solvers' relative tests stopped early and the robust fits
+    # had no Newton polish: float32 fits were "converged" up to 0.11 rad from the minimum (63 of
+    # 200), then up to 3.7e-3 with a √atol Newton-step test (119 of 200 beyond 1e-4 rad,
+    # Levenberg–Marquardt); and float64 BFGS called 59 % of its accurate answers unconverged.
+    # Now Newton and chord steps at the answer polish it, and their last step certifies it.
+    src, tgt, best = _flat_objective()
+    with jax.enable_x64(dtype == "float64"):
+        res = jq.fit.rotation(jnp.asarray(src, dtype), jnp.asarray(tgt, dtype), loss="cauchy", loss_scale=0.1,
+                              solver=solver)
+        q = np.asarray(res.quaternion, np.float64)
+        converged = np.asarray(res.converged)
+    scalar_last = lambda x: Rotation.from_quat(np.roll(x, -1, axis=-1))  # noqa: E731
+    err = (scalar_last(best).inv() * scalar_last(q)).magnitude()
+    tight, loose = (1e-5, 1e-4) if dtype == "float32" else (1e-12, 1e-9)
+    assert np.all(err[converged] < tight), (err[converged].max(), np.sum(converged & (err >= tight)))
+    assert converged.mean() > (0.5 if dtype == "float32" else 0.9), converged.mean()
+    accurate = err < loose
+    assert np.mean(converged[accurate]) > 0.97, np.mean(converged[accurate])  # and accurate answers are certified
 
 
 def _repeated_points(rng, n, m):

@@ -34,8 +34,12 @@ def check_solver(fn, solver):
         raise ValueError(f"jaxquat.fit.{fn}: solver must be one of {SOLVERS} or an optimistix solver, got {solver!r}.")
 
 
-def _unpack(y, q0, t0, s0, translation, scale):
-    q = multiply(from_rotvec(y[:3]), q0)
+def _exp_chart(d, q0):
+    return multiply(from_rotvec(d), q0)
+
+
+def _unpack(y, q0, t0, s0, translation, scale, chart=_exp_chart):
+    q = chart(y[:3], q0)
     t = t0 + y[3:6] if translation else t0
     s = s0 * jnp.exp(y[-1]) if scale else s0
     return q, t, s
@@ -48,18 +52,18 @@ def _sqrt_weight(w):
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, w, 1.0)), 0.0)
 
 
-def _residual_fn(translation, scale, loss):
+def _residual_fn(translation, scale, loss, chart=_exp_chart):
     """The per-point residuals in the chart, `residual(y, (q0, t0, s0, source, target, w[, loss_scale]))`.
 
     Every array the residual depends on, `loss_scale` included, travels in `args`, never in the
-    closure: implicit differentiation (optimistix's adjoint; jaxopt's `custom_root`, used before
-    `_newton_polish`) differentiates only explicit arguments, and a traced `loss_scale` closed
+    closure: implicit differentiation (the Newton step of `_solve_in_chart`; before it, optimistix's
+    adjoint and jaxopt's `custom_root`) differentiates only explicit arguments, and a traced `loss_scale` closed
     over (the default scale is estimated from the data) leaked into the derivative's program
     ("No constant handler for DynamicJaxprTracer").
     """
     def residual(y, args):
         q0, t0, s0, source, target, w, *loss_scale = args
-        q, t, s = _unpack(y, q0, t0, s0, translation, scale)
+        q, t, s = _unpack(y, q0, t0, s0, translation, scale, chart)
         r = _closed.residuals(q, t, s, source, target)
         # squares summing to Σ wᵢ ρ(eᵢ), with eᵢ the unweighted ‖rᵢ‖² (ρ of the weighted square,
         # ρ(wᵢ eᵢ), was a different objective: IRLS and the docs weight the loss, not its argument)
@@ -104,7 +108,7 @@ def _run_jaxopt(residual, y0, args, solver, tol, max_steps, xtol):
         warnings.simplefilter("ignore", DeprecationWarning)
         import jaxopt
     # implicit_diff=False: the arguments are constants, the derivative comes from a Newton step at
-    # the answer (`_polish`, `_newton_polish`), so there is no custom_root wrapper to trace.
+    # the answer (`_polish`, `_solve_in_chart`), so there is no custom_root wrapper to trace.
     # unroll=False: jaxopt's "auto" unrolls whenever implicit_diff is off, i.e. runs all
     # `max_steps` iterations as a masked scan (jaxopt Gauss–Newton at 10³ × 100 ran 9x slower
     # for its one step; LBFGS ~25 s per call at 10⁴ × 100)
@@ -132,8 +136,8 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     The chart is re-centred once at the first solution and the solve repeated: the second solve
     starts at (nearly) the optimum, costs a few steps, and removes early stops of some solvers
     (optimistix Dogleg stopped 2e-10 rad short, whatever its tolerances, from a 60° start).
-    Derivatives: optimistix's implicit differentiation of the optimum; for jaxopt, a Newton step
-    at its answer (`_newton_polish`: jaxopt's own implicit derivative is reverse mode only).
+    Derivatives: the implicit derivative of the optimum, from a Newton step at the answer
+    (`_solve_in_chart`), for every solver.
     """
     dtype = source.dtype
     if jax.config.jax_enable_x64 and dtype != jnp.float64:
@@ -152,8 +156,8 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     # them, its optimum does not, and the tolerances are absolute (Cauchy, float32: weights times
     # 1e20 left every fit unconverged; times 1e-20, fits 8e-4 rad off were converged)
     w = w / _closed.power_of_two(jnp.max(jnp.where(w > 0, w, 0.0), initial=0.0))
-    q, t, s, _, steps1 = _solve_in_chart(source, target, w, q0, t0, s0, **opts)
-    q, t, s, converged, steps2 = _solve_in_chart(source, target, w, q, t, s, **opts)
+    q, t, s, _, steps1 = _solve_in_chart(source, target, w, q0, t0, s0, polish=False, **opts)
+    q, t, s, converged, steps2 = _solve_in_chart(source, target, w, q, t, s, polish=True, **opts)
     # a minimiser that ended above its start's cost (beyond rounding) did not find the minimum it started in
     # (Gauss–Newton, which has no line search, ran from 2.5 rad off to translations of ~1e10 in the
     # flat tail of a Cauchy loss, where the Hessian underflows to 0 and passes every local test)
@@ -210,23 +214,75 @@ def _run(residual, y0, args, solver, rtol, atol, max_steps):
     return _run_optimistix(residual, y0, args, solver, rtol, atol, max_steps)
 
 
-def _newton_polish(residual, y, args, tol):
-    """One Newton step on f = ½‖r(y; args)‖² at the solver's (constant) answer `y`.
+def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, loss_scale, solver, rtol, atol,
+                    max_steps, polish):
+    """One solve in the chart at `(q0, t0, s0)`, then (`polish`) one Newton step on
+    f = ½‖r(y; args)‖² at the solver's (constant) answer y*.
 
-    At a minimum the gradient g(y*; args) is 0, so `y* − H⁻¹ g` has the value y* (polished) and,
-    by the implicit function theorem, the minimiser's derivative `−H⁻¹ ∂g/∂args` (the compressed
-    problem's `_polish`, here on the per-point residuals: H is p × p, p ≤ 7). The value moves only
-    by a step ≤ tol with H positive definite; the derivative is there either way.
+    At a minimum the gradient g(y*; args) is 0, so `y* − H⁻¹ g` has the value y* (polished: the
+    step squares the error the solver's tolerance left) and, by the implicit function theorem,
+    the minimiser's derivative `−H⁻¹ ∂g/∂args` (as the compressed problem's `_polish`, here on the
+    per-point residuals: H is p × p, p ≤ 7), in plain jnp, forward and reverse. The value moves
+    only by a step ≤ √atol with H positive definite; the derivative is there either way. Without
+    the polish, float32 Cauchy fits on a flat objective were "converged" up to 2.1e-3 rad from the
+    minimum (61 of 200 beyond 1e-4 rad); with it, ≤ 1.7e-7 (Levenberg–Marquardt).
     """
-    step, definite, _ = _newton_step(residual, y, args)
-    return y + _derivative_step(step, definite, tol)
+    p = 3 + 3 * translation + scale
+    args = jax.lax.stop_gradient((q0, t0, s0)) + (source, target, w)
+    if loss is not None:
+        args += (jnp.asarray(loss_scale, source.dtype),)
+    residual = _residual_fn(translation, scale, loss)
+    # every solver iterates on constants: optimistix's implicit adjoint and jaxopt's `custom_root`
+    # (reverse mode only, ~40 s to compile per solver) are never traced
+    y, converged, steps = _run(residual, jnp.zeros(p, source.dtype), jax.lax.stop_gradient(args), solver, rtol,
+                               atol, max_steps)
+    y = jax.lax.stop_gradient(y)
+    converged = converged | _stationary(residual, y, args, atol)
+    q, t, s = _unpack(y, *args[:3], translation, scale)
+    if polish:
+        # in the Gibbs chart at the answer (`_chart_quat`): the same gradient and Hessian at 0 as
+        # the exponential chart, and a far smaller program to differentiate twice (and thrice,
+        # for a gradient through the fit) than `from_rotvec`'s branches
+        args = jax.lax.stop_gradient((q, t, s)) + args[3:]
+        gibbs = _residual_fn(translation, scale, loss, _chart_quat)
+        d, converged = newton_polish(gibbs, jnp.zeros(p, source.dtype), args, converged, atol)
+        q, t, s = _unpack(d, *args[:3], translation, scale, _chart_quat)
+    return q, t, s, converged, steps
 
 
-def _newton_step(residual, y, args):
-    """`(−H⁻¹ g, H positive definite, H)` of ½‖r(y; args)‖² at `y`."""
-    objective = _objective(residual, args)
-    g, h = jax.grad(objective)(y), jax.hessian(objective)(y)
-    return -psd_solve(h, g), jnp.all(jnp.diagonal(psd_cholesky(h)) > 0), h
+def newton_polish(residual, y, args, converged, atol):
+    """`(y*, converged)` -> the (constant) answer y* of f = ½‖r(y; args)‖² polished by one Newton
+    step and `_CHORD_STEPS` chord steps, and whether that answer is certified a minimum.
+
+    At a minimum the gradient g(y*; args) is 0, so `y* − H⁻¹ g` has the value y* (polished: the
+    step squares the error the solver's tolerance left) and, by the implicit function theorem,
+    the minimiser's first derivative `−H⁻¹ ∂g/∂args`, in plain jnp, forward and reverse. H is
+    held constant: its derivative multiplies g = 0, and differentiating it took the gradient
+    through a robust fit's third derivatives. The chord steps (`−H⁻¹ g` with the same H, one
+    gradient each, values only) finish what one Newton step leaves on a flat objective, where f
+    is far from quadratic. Each step moves the value only if it is ≤ √atol with H positive
+    definite (`_derivative_step`): away from the optimum a Newton step may go anywhere.
+
+    Certified as the least-squares fits are: H positive definite and the last step ≤ atol. Data
+    where H is singular (degenerate) keep the solver's own test, with no negative curvature
+    (`_curvature_test`). On a flat objective (Cauchy, every residual in the tail, float32) the
+    solvers' tests had passed answers up to 3.7e-3 rad from the minimum; now ≤ 2e-6.
+    """
+    fixed = jax.lax.stop_gradient(args)
+    h = jax.hessian(_objective(residual, fixed))(y)
+    definite = jnp.all(jnp.diagonal(psd_cholesky(h)) > 0)
+    step = -psd_solve(h, jax.grad(_objective(residual, args))(y))
+    converged = converged & _curvature_test(jax.lax.stop_gradient(step), definite, h, atol)
+    y = y + _derivative_step(step, definite, _iteration_tol(atol))
+    chord = lambda y: -psd_solve(h, jax.grad(_objective(residual, fixed))(jax.lax.stop_gradient(y)))  # noqa: E731
+    step = chord(y)
+    for _ in range(_CHORD_STEPS):
+        y = y + jnp.where(definite & (jnp.max(jnp.abs(step)) <= _iteration_tol(atol)), step, 0.0)
+        step = chord(y)
+    return y, jnp.where(definite, jnp.max(jnp.abs(step)) <= atol, converged)
+
+
+_CHORD_STEPS = 3  # float32, flat objective: the converged stayed ≤ 7e-6, ≤ 2e-6, ≤ 5e-7 rad off for 0, 1, 3
 
 
 def _derivative_step(step, definite, tol, converged=False):
@@ -245,30 +301,10 @@ def _stationary(residual, y, args, atol):
     return jnp.max(jnp.abs(gradient)) <= atol * jnp.maximum(1.0, jnp.sum(r * r))
 
 
-def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, loss_scale, solver, rtol, atol,
-                    max_steps):
-    p = 3 + 3 * translation + scale
-    args = jax.lax.stop_gradient((q0, t0, s0)) + (source, target, w)
-    if loss is not None:
-        args += (jnp.asarray(loss_scale, source.dtype),)
-    residual = _residual_fn(translation, scale, loss)
-    y0 = jnp.zeros(p, source.dtype)
-    if isinstance(solver, str) and solver.startswith("jaxopt"):
-        # jaxopt's implicit derivative is a `custom_vjp`: reverse mode only, and ~40 s to compile
-        # per solver. Its loop runs on constants instead, and one Newton step gives the same
-        # implicit derivative in plain jnp, forward and reverse (`_newton_polish`)
-        y, converged, steps = _run(residual, y0, jax.lax.stop_gradient(args), solver, rtol, atol, max_steps)
-        y = _newton_polish(residual, jax.lax.stop_gradient(y), args, atol)
-    else:
-        y, converged, steps = _run(residual, y0, args, solver, rtol, atol, max_steps)
-    stationary = _stationary(residual, y, args, atol)
-    q, t, s = _unpack(y, *args[:3], translation, scale)
-    return q, t, s, (converged | stationary) & _curvature_test(residual, y, args, atol), steps
-
-
-def _curvature_test(residual, y, args, atol):
-    """Whether ½‖r‖² has no negative curvature at `y` (`no_negative_curvature` of its Hessian H)
-    and, where H is positive definite, a Newton step ≤ √atol (`_iteration_tol`) from it.
+def _curvature_test(step, definite, h, atol):
+    """Whether ½‖r‖² has no negative curvature at the solver's answer (`no_negative_curvature` of
+    its Hessian H) and, where H is positive definite, its Newton `step` is ≤ √atol (`_iteration_tol`);
+    `newton_polish` keeps the result only where H is singular.
 
     First-order tests alone passed answers that ran away to the flat tail of a robust loss: from
     2.5 rad starts with a Cauchy loss, Gauss–Newton stopped with the translation at ~1e10 (the
@@ -278,7 +314,6 @@ def _curvature_test(residual, y, args, atol):
     minimum, which a Newton step sees (Cauchy, 200 problems: 63 for Levenberg–Marquardt, 56 for
     BFGS beyond 1e-4 rad). A singular H (degenerate data) is left to the other tests.
     """
-    step, definite, h = _newton_step(residual, *jax.lax.stop_gradient((y, args)))
     return no_negative_curvature(h) & ~(definite & (jnp.max(jnp.abs(step)) > _iteration_tol(atol)))
 
 
