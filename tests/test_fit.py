@@ -349,6 +349,26 @@ def test_gradient_through_the_trajectory_fit_is_finite(x64):
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
 
 
+@pytest.mark.parametrize("loss", [None, "cauchy"])
+def test_gradient_through_the_trajectory_fit_matches_central_differences(x64, loss):
+    # the implicit derivative of the fitted keys, against central differences of fits run to 1e-13
+    key_times, _, times, source, target = _trajectory_problem("slerp")
+    weight = jnp.asarray(np.random.default_rng(3).normal(size=(6, 4)))
+
+    def f(tg):
+        keys = jq.fit.trajectory(key_times, times, source, tg, loss=loss, loss_scale=0.1, smoothness=1e-3,
+                                 rtol=1e-13, atol=1e-13, max_steps=500).keys
+        return jnp.sum(weight * keys)
+
+    target = jnp.asarray(target)
+    g = np.asarray(jax.grad(f)(target))
+    for direction in np.random.default_rng(4).normal(size=(3,) + target.shape):
+        eps = 1e-5
+        numeric = (float(f(target + eps * direction)) - float(f(target - eps * direction))) / (2 * eps)
+        assert abs(float(np.sum(g * direction)) - numeric) < 1e-6 * max(1.0, abs(numeric)), (np.sum(g * direction),
+                                                                                             numeric)
+
+
 def test_float32_iterative_fit_with_x64_enabled(x64):
     """Regression: float32 data under jax_enable_x64 (optimistix's damping came out float64)."""
     rng = np.random.default_rng(10)

@@ -791,3 +791,42 @@ def _trajectory(dtype):
     if dtype not in _TRAJ:
         _TRAJ[dtype] = jax.jit(jq.fit.trajectory)
     return _TRAJ[dtype]
+
+
+def _trajectory_with_outliers():
+    rng = np.random.default_rng(9)
+    steps = Rotation.from_rotvec(0.4 * rng.normal(size=(5, 3)))
+    keys = [Rotation.identity()]
+    for step in steps:
+        keys.append(step * keys[-1])
+    key_times, times = np.linspace(0.0, 5.0, 6), np.sort(rng.uniform(0, 5, 300))
+    source = rng.normal(size=(300, 3))
+    true = jq.interpolate(jnp.asarray(key_times, jnp.float32),
+                          jnp.asarray(np.roll(Rotation.concatenate(keys).as_quat(), 1, axis=-1), jnp.float32),
+                          jnp.asarray(times, jnp.float32))
+    target = np.asarray(jq.rotate(true, jnp.asarray(source, jnp.float32)), np.float64)
+    target = target + 0.05 * rng.normal(size=(300, 3))
+    target[::10] += 2 * rng.normal(size=(30, 3))  # gross outliers
+    return key_times, times, source, target
+
+
+@pytest.mark.parametrize("loss", [None, "cauchy"])
+def test_float32_trajectory_fits_end_at_the_optimum_with_or_without_x64(loss):
+    # Regressions: float32 keys stopped up to 2.8e-6 rad (least squares) and 2.5e-5 rad (Cauchy)
+    # from the optimum, "converged" (Levenberg–Marquardt's absolute tests); now Gauss–Newton steps
+    # polish and certify them. And float32 data with x64 on raised "Vector and operator structures
+    # do not match" (optimistix's damping in float64): they are now solved in float64.
+    problem = _trajectory_with_outliers()
+    fit = functools.partial(jq.fit.trajectory, loss=loss, loss_scale=0.1, smoothness=1e-3)
+    f32 = lambda: fit(*(jnp.asarray(x, jnp.float32) for x in problem))  # noqa: E731
+    with jax.enable_x64(True):
+        best = fit(*problem, rtol=1e-14, atol=1e-14, max_steps=1000)  # the oracle: run to 1e-14
+        wide = f32()
+        assert bool(best.converged) and bool(wide.converged) and wide.keys.dtype == jnp.float32
+        best, wide = np.asarray(best.keys), np.asarray(wide.keys, np.float64)
+    narrow = f32()
+    assert bool(narrow.converged) and narrow.keys.dtype == jnp.float32
+    scalar_last = lambda x: Rotation.from_quat(np.roll(x, -1, axis=-1))  # noqa: E731
+    for keys, tol in ((np.asarray(narrow.keys, np.float64), 1.5e-6), (wide, 1e-6)):
+        err = (scalar_last(best).inv() * scalar_last(keys)).magnitude()
+        assert err.max() < tol, err

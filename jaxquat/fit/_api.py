@@ -281,8 +281,9 @@ _COMMON_DOC = """
         float16/bfloat16 inputs are fitted in float32 and rounded back. `converged` is False
         wherever an output is NaN, for every solver. Differentiable with
         respect to source, target and weights: the closed form through its top eigenpair, the
-        iterative solvers by implicit differentiation at the optimum (least squares: one
-        Newton step on the moments, forward and reverse mode; correct only where `converged`).
+        iterative solvers by implicit differentiation at the optimum (one Newton step at the
+        answer, on the moments for least squares, on the per-point robust objective otherwise;
+        forward and reverse mode, first derivatives; correct only where `converged`).
 """
 
 

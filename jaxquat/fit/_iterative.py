@@ -263,26 +263,74 @@ def newton_polish(residual, y, args, converged, atol):
     is far from quadratic. Each step moves the value only if it is ≤ √atol with H positive
     definite (`_derivative_step`): away from the optimum a Newton step may go anywhere.
 
-    Certified as the least-squares fits are: H positive definite and the last step ≤ atol. Data
-    where H is singular (degenerate) keep the solver's own test, with no negative curvature
-    (`_curvature_test`). On a flat objective (Cauchy, every residual in the tail, float32) the
-    solvers' tests had passed answers up to 3.7e-3 rad from the minimum; now ≤ 2e-6.
+    Certified as the least-squares fits are: H positive definite and the last step ≤ atol (on a
+    flat objective, Cauchy, every residual in the tail, float32, the solvers' own tests had passed
+    answers up to 3.7e-3 rad from the minimum; now ≤ 2e-6). Where H is singular (degenerate data)
+    the solver's own test stands, provided H has no negative curvature: first-order tests alone
+    passed answers that ran away to the flat tail of a robust loss (from 2.5 rad starts,
+    Gauss–Newton stopped with the translation at ~1e10, the gradient there ~1/‖t‖, the curvature
+    negative, and reported 53 of 200 float32 problems converged).
     """
     fixed = jax.lax.stop_gradient(args)
-    h = jax.hessian(_objective(residual, fixed))(y)
-    definite = jnp.all(jnp.diagonal(psd_cholesky(h)) > 0)
-    step = -psd_solve(h, jax.grad(_objective(residual, args))(y))
-    converged = converged & _curvature_test(jax.lax.stop_gradient(step), definite, h, atol)
-    y = y + _derivative_step(step, definite, _iteration_tol(atol))
-    chord = lambda y: -psd_solve(h, jax.grad(_objective(residual, fixed))(jax.lax.stop_gradient(y)))  # noqa: E731
+    solve, definite, curved_up = _hessian_solver(jax.hessian(_objective(residual, fixed))(y))
+    y = y + _derivative_step(-solve(jax.grad(_objective(residual, args))(y)), definite, _iteration_tol(atol))
+    chord = lambda y: -solve(jax.grad(_objective(residual, fixed))(jax.lax.stop_gradient(y)))  # noqa: E731
     step = chord(y)
     for _ in range(_CHORD_STEPS):
         y = y + jnp.where(definite & (jnp.max(jnp.abs(step)) <= _iteration_tol(atol)), step, 0.0)
         step = chord(y)
-    return y, jnp.where(definite, jnp.max(jnp.abs(step)) <= atol, converged)
+    return y, jnp.where(definite, jnp.max(jnp.abs(step)) <= atol, converged & curved_up)
 
 
 _CHORD_STEPS = 3  # float32, flat objective: the converged stayed ≤ 7e-6, ≤ 2e-6, ≤ 5e-7 rad off for 0, 1, 3
+
+
+def gauss_newton_polish(residual, y, args, converged, atol, steps=6):
+    """`(y*, converged)` -> y* after `steps` Gauss–Newton steps on the constant residuals
+    `r(y; args)`, values only, and whether it is certified: where JᵀJ is positive definite, the
+    last step is ≤ atol, or ≤ √atol where the solver converged too (elsewhere the solver's flag
+    stands). Each step moves only if it is ≤ √atol.
+
+    For `fit.trajectory`, whose exact Hessian runs through `interpolate` twice: with it
+    (`newton_polish`), one fit compiled 3x the program (6 s -> 16-20 s). The Gauss–Newton
+    matrix needs one forward-mode Jacobian, the program the solver already runs; its step
+    vanishes where the gradient does, so it polishes and certifies the same optimum (a saddle
+    is not told apart: no curvature test). It converges linearly where residuals are large
+    (robust fits with outliers: ~0.15 per step, so the last step of a converged solve can sit just
+    above atol, hence √atol there). Derivatives stay the solver's.
+    """
+    y, args = jax.lax.stop_gradient((y, args))
+
+    def polish(_, carry):  # one copy of the Jacobian's program: the certificate rides in the loop
+        y, _, _ = carry
+        jac = jax.jacfwd(residual)(y, args)
+        solve, definite, _ = _hessian_solver(jac.T @ jac)
+        step = -solve(jac.T @ residual(y, args))
+        size = jnp.max(jnp.abs(step))
+        near = size <= _iteration_tol(atol)
+        return y + jnp.where(definite & near, step, 0.0), definite, (size <= atol) | (converged & near)
+
+    y, definite, certified = jax.lax.fori_loop(0, steps, polish, (y, jnp.zeros((), bool), jnp.zeros((), bool)))
+    return y, jnp.where(definite, certified, converged)
+
+
+def _hessian_solver(h):
+    """`(g ↦ H⁻¹ g, H positive definite, H has no negative curvature)` for a constant symmetric H.
+
+    The fits' 3-7 unknowns: unrolled semi-definite Cholesky (`psd_solve`; no LAPACK call, so it
+    partitions along a sharded batch). A trajectory's 3K: an eigendecomposition, the inverse on
+    the eigenvalues above rounding (`p eps max |λ|`), and the same `p √eps max |λ|` margin for
+    negative curvature as `no_negative_curvature`.
+    """
+    p = h.shape[-1]
+    if p <= 8:
+        return functools.partial(psd_solve, h), jnp.all(jnp.diagonal(psd_cholesky(h)) > 0), no_negative_curvature(h)
+    values, vectors = jnp.linalg.eigh(h)
+    big = jnp.max(jnp.abs(values))
+    kept = values > p * jnp.finfo(h.dtype).eps * big
+    inverse = jnp.where(kept, 1.0 / jnp.where(kept, values, 1.0), 0.0)
+    return ((lambda g: vectors @ (inverse * (vectors.T @ g))), jnp.all(kept),
+            values[0] >= -p * jnp.sqrt(jnp.finfo(h.dtype).eps) * big)
 
 
 def _derivative_step(step, definite, tol, converged=False):
@@ -299,22 +347,6 @@ def _stationary(residual, y, args, atol):
     r, vjp = jax.vjp(lambda y: residual(y, args), y)
     gradient = vjp(r)[0]
     return jnp.max(jnp.abs(gradient)) <= atol * jnp.maximum(1.0, jnp.sum(r * r))
-
-
-def _curvature_test(step, definite, h, atol):
-    """Whether ½‖r‖² has no negative curvature at the solver's answer (`no_negative_curvature` of
-    its Hessian H) and, where H is positive definite, its Newton `step` is ≤ √atol (`_iteration_tol`);
-    `newton_polish` keeps the result only where H is singular.
-
-    First-order tests alone passed answers that ran away to the flat tail of a robust loss: from
-    2.5 rad starts with a Cauchy loss, Gauss–Newton stopped with the translation at ~1e10 (the
-    gradient there ~1/‖t‖, the curvature negative) and reported 53 of 200 float32 problems
-    converged. And where the whole objective is flat (every residual in the loss's tail), the
-    solvers' relative tests stopped early: float32 fits "converged" up to 0.11 rad from the
-    minimum, which a Newton step sees (Cauchy, 200 problems: 63 for Levenberg–Marquardt, 56 for
-    BFGS beyond 1e-4 rad). A singular H (degenerate data) is left to the other tests.
-    """
-    return no_negative_curvature(h) & ~(definite & (jnp.max(jnp.abs(step)) > _iteration_tol(atol)))
 
 
 # Least squares without a robust loss: the compressed problem.

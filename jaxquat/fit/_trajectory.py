@@ -12,13 +12,13 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .._algebra import conjugate, multiply, normalize, rotate
 from .._checks import check_increasing, check_nonnegative, check_positive, increasing, is_concrete
 from .._interpolate import METHODS, interpolate
-from .._rotvec import from_rotvec, to_rotvec
+from .._rotvec import to_rotvec
 from .._shapes import as_arrays, float_dtype
 from . import _robust
 from ._api import rotation
 from ._closed import coordinate_unit, power_of_two
 from ._compile import fit_jit
-from ._iterative import _sqrt_weight
+from ._iterative import _chart_quat, _exp_chart, _sqrt_weight, gauss_newton_polish
 
 
 class TrajectoryResult(eqx.Module):
@@ -67,7 +67,10 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
 
     Returns:
         `TrajectoryResult(keys, rms, converged, steps)`; differentiable in the observations by
-        implicit differentiation (valid where `converged`).
+        implicit differentiation (valid where `converged`). The keys are polished by
+        Gauss–Newton steps at the solver's answer; `converged` means the last step is ≤ `atol`
+        (where JᵀJ is positive definite; elsewhere, Levenberg–Marquardt's own test). Float32 data
+        with x64 enabled are solved in float64 (float64 tolerances) and rounded back.
     """
     key_times, times, source, target, weights, init = as_arrays(key_times, times, source, target, weights, init)
     if method not in METHODS:
@@ -113,8 +116,12 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
                     max_steps, rtol, atol):
     key_times, times, source, target, weights, init = _shaped(key_times, times, source, target, weights, init)
     dtype = times.dtype
-    if jnp.finfo(dtype).bits < 32:  # half precision: solve in float32, round the keys back
-        up = lambda x: None if x is None else x.astype(jnp.float32)  # noqa: E731
+    # half precision: solve in float32, round the keys back; float32 with x64 on: in float64
+    # (optimistix builds Levenberg–Marquardt's damping in float64 whenever x64 is on, and its linear
+    # solve raised "Vector and operator structures do not match" for float32 data, as `solve_one`)
+    wide = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    if dtype != wide and (jnp.finfo(dtype).bits < 32 or jax.config.jax_enable_x64):
+        up = lambda x: None if x is None else x.astype(wide)  # noqa: E731
         res = _trajectory_jit(*(up(x) for x in (key_times, times, source, target, weights)), init=up(init),
                               method=method, smoothness=smoothness, loss=loss, loss_scale=loss_scale,
                               max_steps=max_steps, rtol=rtol, atol=atol)
@@ -137,26 +144,33 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     q0 = _initial_keys(key_times, times, source, target, weights) if init is None else normalize(init)
     q0 = jax.lax.stop_gradient(q0)
 
-    def keys_of(y):
-        return multiply(from_rotvec(y.reshape(-1, 3)), q0)
+    def residual_at(base, chart):
+        def residual(y, args):
+            src, tgt, w = args
+            k = chart(y.reshape(-1, 3), base)
+            r = rotate(interpolate(key_times, k, times, method=method), src) - tgt
+            factor = _sqrt_weight(w)  # squares summing to Σ wᵢ ρ(eᵢ), eᵢ unweighted (not ρ(wᵢ eᵢ))
+            if loss is not None:
+                factor = factor * jnp.sqrt(_robust.ratio(loss, jnp.sum(r * r, axis=-1), loss_scale))
+            r = factor[:, None] * r
+            steps = to_rotvec(multiply(k[1:], conjugate(k[:-1])))
+            smooth = root_smoothness * (steps[1:] - steps[:-1])
+            return jnp.concatenate([r.reshape(-1), smooth.reshape(-1)])
 
-    def residual(y, args):
-        src, tgt, w = args
-        q = interpolate(key_times, keys_of(y), times, method=method)
-        r = rotate(q, src) - tgt
-        factor = _sqrt_weight(w)  # squares summing to Σ wᵢ ρ(eᵢ), eᵢ unweighted (not ρ(wᵢ eᵢ))
-        if loss is not None:
-            factor = factor * jnp.sqrt(_robust.ratio(loss, jnp.sum(r * r, axis=-1), loss_scale))
-        r = factor[:, None] * r
-        k = keys_of(y)
-        steps = to_rotvec(multiply(k[1:], conjugate(k[:-1])))
-        smooth = root_smoothness * (steps[1:] - steps[:-1])
-        return jnp.concatenate([r.reshape(-1), smooth.reshape(-1)])
+        return residual
 
-    solver = optx.LevenbergMarquardt(rtol=tol if rtol is None else rtol, atol=tol if atol is None else atol)
+    atol = tol if atol is None else atol
+    solver = optx.LevenbergMarquardt(rtol=tol if rtol is None else rtol, atol=atol)
     y0 = jnp.zeros(q0.shape[0] * 3, times.dtype)
-    sol = optx.least_squares(residual, solver, y0, (source, target, weights), max_steps=max_steps, throw=False)
-    keys = keys_of(sol.value)
+    args = (source, target, weights)
+    sol = optx.least_squares(residual_at(q0, _exp_chart), solver, y0, args, max_steps=max_steps, throw=False)
+    # polished and certified by Gauss–Newton steps in the Gibbs chart at the answer (values only;
+    # the derivative is optimistix's implicit one): without them float32 keys stopped ~1e-4 rad
+    # from the optimum, "converged" (Cauchy: 2.5e-5 -> 1.2e-7 rad)
+    found = _exp_chart(sol.value.reshape(-1, 3), q0)
+    d, converged = gauss_newton_polish(residual_at(jax.lax.stop_gradient(found), _chart_quat), jnp.zeros_like(y0),
+                                       args, sol.result == optx.RESULTS.successful, atol)
+    keys = found + jax.lax.stop_gradient(_chart_quat(d.reshape(-1, 3), found) - found)
     q = interpolate(key_times, keys, times, method=method)
     e = jnp.sum((rotate(q, source) - target) ** 2, axis=-1)
     wsum = jnp.sum(weights)
@@ -167,6 +181,6 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     valid = increasing(key_times) & ~jnp.any(weights < 0) & (loss_scale > 0) & (smoothness >= 0)
     keys = jnp.where(valid, jnp.where(keys[..., :1] < 0, -keys, keys), jnp.nan)
     rms = jnp.where(valid, rms, jnp.nan)
-    converged = (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(keys)) & jnp.isfinite(rms)
+    converged = converged & jnp.all(jnp.isfinite(keys)) & jnp.isfinite(rms)
     return TrajectoryResult(keys=keys, rms=rms, converged=converged,
                             steps=jnp.asarray(sol.stats["num_steps"], jnp.int32))
