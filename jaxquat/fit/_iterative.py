@@ -274,12 +274,17 @@ def newton_polish(residual, y, args, converged, atol):
     fixed = jax.lax.stop_gradient(args)
     solve, definite, curved_up = _hessian_solver(jax.hessian(_objective(residual, fixed))(y))
     y = y + _derivative_step(-solve(jax.grad(_objective(residual, args))(y)), definite, _iteration_tol(atol))
-    chord = lambda y: -solve(jax.grad(_objective(residual, fixed))(jax.lax.stop_gradient(y)))  # noqa: E731
-    step = chord(y)
-    for _ in range(_CHORD_STEPS):
-        y = y + jnp.where(definite & (jnp.max(jnp.abs(step)) <= _iteration_tol(atol)), step, 0.0)
-        step = chord(y)
-    return y, jnp.where(definite, jnp.max(jnp.abs(step)) <= atol, converged & curved_up)
+    gradient = jax.grad(_objective(residual, fixed))
+
+    def chord(_, carry):  # a loop, not unrolled: one copy of the gradient's program
+        moved, _ = carry
+        step = -solve(gradient(jax.lax.stop_gradient(y + moved)))
+        size = jnp.max(jnp.abs(step))
+        return moved + jnp.where(definite & (size <= _iteration_tol(atol)), step, 0.0), size
+
+    moved, size = jax.lax.fori_loop(0, _CHORD_STEPS + 1, chord, (jnp.zeros_like(y), jnp.zeros((), y.dtype)))
+    # the last step measured is the certificate; the value keeps the derivative of the Newton step
+    return y + jax.lax.stop_gradient(moved), jnp.where(definite, size <= atol, converged & curved_up)
 
 
 _CHORD_STEPS = 3  # float32, flat objective: the converged stayed ≤ 7e-6, ≤ 2e-6, ≤ 5e-7 rad off for 0, 1, 3
