@@ -56,8 +56,8 @@ def _residual_fn(translation, scale, loss, chart=_exp_chart):
     """The per-point residuals in the chart, `residual(y, (q0, t0, s0, source, target, w[, loss_scale]))`.
 
     Every array the residual depends on, `loss_scale` included, travels in `args`, never in the
-    closure: implicit differentiation (the Newton step of `_solve_in_chart`; before it, optimistix's
-    adjoint and jaxopt's `custom_root`) differentiates only explicit arguments, and a traced `loss_scale` closed
+    closure: implicit differentiation (`newton_polish`; before it, optimistix's adjoint and
+    jaxopt's `custom_root`) differentiates only explicit arguments, and a traced `loss_scale` closed
     over (the default scale is estimated from the data) leaked into the derivative's program
     ("No constant handler for DynamicJaxprTracer").
     """
@@ -108,7 +108,7 @@ def _run_jaxopt(residual, y0, args, solver, tol, max_steps, xtol):
         warnings.simplefilter("ignore", DeprecationWarning)
         import jaxopt
     # implicit_diff=False: the arguments are constants, the derivative comes from a Newton step at
-    # the answer (`_polish`, `_solve_in_chart`), so there is no custom_root wrapper to trace.
+    # the answer (`_polish`, `newton_polish`), so there is no custom_root wrapper to trace.
     # unroll=False: jaxopt's "auto" unrolls whenever implicit_diff is off, i.e. runs all
     # `max_steps` iterations as a masked scan (jaxopt Gauss–Newton at 10³ × 100 ran 9x slower
     # for its one step; LBFGS ~25 s per call at 10⁴ × 100)
@@ -137,7 +137,7 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     starts at (nearly) the optimum, costs a few steps, and removes early stops of some solvers
     (optimistix Dogleg stopped 2e-10 rad short, whatever its tolerances, from a 60° start).
     Derivatives: the implicit derivative of the optimum, from a Newton step at the answer
-    (`_solve_in_chart`), for every solver.
+    (`newton_polish`), for every solver.
     """
     dtype = source.dtype
     if jax.config.jax_enable_x64 and dtype != jnp.float64:
@@ -216,17 +216,8 @@ def _run(residual, y0, args, solver, rtol, atol, max_steps):
 
 def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, loss_scale, solver, rtol, atol,
                     max_steps, polish):
-    """One solve in the chart at `(q0, t0, s0)`, then (`polish`) one Newton step on
-    f = ½‖r(y; args)‖² at the solver's (constant) answer y*.
-
-    At a minimum the gradient g(y*; args) is 0, so `y* − H⁻¹ g` has the value y* (polished: the
-    step squares the error the solver's tolerance left) and, by the implicit function theorem,
-    the minimiser's derivative `−H⁻¹ ∂g/∂args` (as the compressed problem's `_polish`, here on the
-    per-point residuals: H is p × p, p ≤ 7), in plain jnp, forward and reverse. The value moves
-    only by a step ≤ √atol with H positive definite; the derivative is there either way. Without
-    the polish, float32 Cauchy fits on a flat objective were "converged" up to 2.1e-3 rad from the
-    minimum (61 of 200 beyond 1e-4 rad); with it, ≤ 1.7e-7 (Levenberg–Marquardt).
-    """
+    """One solve in the chart at `(q0, t0, s0)`, on constants; then (`polish`) `newton_polish` at
+    its answer, which gives the value its last digits, the implicit derivative and `converged`."""
     p = 3 + 3 * translation + scale
     args = jax.lax.stop_gradient((q0, t0, s0)) + (source, target, w)
     if loss is not None:
@@ -265,11 +256,12 @@ def newton_polish(residual, y, args, converged, atol):
 
     Certified as the least-squares fits are: H positive definite and the last step ≤ atol (on a
     flat objective, Cauchy, every residual in the tail, float32, the solvers' own tests had passed
-    answers up to 3.7e-3 rad from the minimum; now ≤ 2e-6). Where H is singular (degenerate data)
-    the solver's own test stands, provided H has no negative curvature: first-order tests alone
-    passed answers that ran away to the flat tail of a robust loss (from 2.5 rad starts,
-    Gauss–Newton stopped with the translation at ~1e10, the gradient there ~1/‖t‖, the curvature
-    negative, and reported 53 of 200 float32 problems converged).
+    answers up to 3.7e-3 rad from the minimum; now ≤ 6.2e-7 for Levenberg–Marquardt, ≤ 2e-6 for
+    every solver). Where H is singular (degenerate data) the solver's own test stands, provided H
+    has no negative curvature: first-order tests alone passed answers that ran away to the flat
+    tail of a robust loss (from 2.5 rad starts, Gauss–Newton stopped with the translation at
+    ~1e10, the gradient there ~1/‖t‖, the curvature negative, and reported 53 of 200 float32
+    problems converged).
     """
     fixed = jax.lax.stop_gradient(args)
     solve, definite, curved_up = _hessian_solver(jax.hessian(_objective(residual, fixed))(y))

@@ -68,8 +68,9 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
     Returns:
         `TrajectoryResult(keys, rms, converged, steps)`; differentiable in the observations by
         implicit differentiation (valid where `converged`). The keys are polished by
-        Gauss–Newton steps at the solver's answer; `converged` means the last step is ≤ `atol`
-        (where JᵀJ is positive definite; elsewhere, Levenberg–Marquardt's own test). Float32 data
+        Gauss–Newton steps at the solver's answer; `converged` means the last step is ≤ `atol`,
+        or ≤ √atol where Levenberg–Marquardt converged too (where JᵀJ is positive definite;
+        elsewhere, Levenberg–Marquardt's own test). Float32 data
         with x64 enabled are solved in float64 (float64 tolerances) and rounded back.
     """
     key_times, times, source, target, weights, init = as_arrays(key_times, times, source, target, weights, init)
