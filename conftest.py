@@ -163,6 +163,12 @@ SLOW_CASES = {
     "test_fit.py::test_iterative_solvers_agree_with_closed_form":
         ("solver", {"gauss-newton", "dogleg", "bfgs", "jaxopt-lbfgs", "jaxopt-levenberg-marquardt"},
          "levenberg-marquardt (optimistix's solvers share its code path) and jaxopt-gauss-newton (jaxopt's)"),
+    "test_hostile_fit.py::test_robust_fits_on_a_flat_objective_are_converged_only_near_its_minimum":
+        ("solver", {"jaxopt-levenberg-marquardt"}, "levenberg-marquardt and bfgs (every solver ends in newton_polish)"),
+    "test_hostile_fit.py::test_float32_trajectory_fits_end_at_the_optimum_with_or_without_x64":
+        ("loss", {None}, "the cauchy case (the same polish and the same x64 path)"),
+    "test_fit.py::test_gradient_through_the_trajectory_fit_matches_central_differences":
+        ("loss", {None}, "the cauchy case (the same implicit derivative)"),
 }
 
 
