@@ -133,11 +133,11 @@ def _run_jaxopt(residual, y0, args, solver, tol, max_steps, xtol):
 def solve_one(source, target, w, q0, t0, s0, **opts):
     """One problem (no batch axes), robust loss, per-point residuals: returns (q, t, s, converged, steps).
 
-    The chart is re-centred once at the first solution and the solve repeated: the second solve
-    starts at (nearly) the optimum, costs a few steps, and removes early stops of some solvers
-    (optimistix Dogleg stopped 2e-10 rad short, whatever its tolerances, from a 60° start).
-    Derivatives: the implicit derivative of the optimum, from a Newton step at the answer
-    (`newton_polish`), for every solver.
+    The chart is re-centred once at the first solution and the solve repeated (a two-trip loop:
+    one copy of the solver's program): the second solve starts at (nearly) the optimum, costs a few
+    steps, and removes early stops of some solvers (optimistix Dogleg stopped 2e-10 rad short,
+    whatever its tolerances, from a 60° start). Values only; the value's last digits, its
+    derivative (the implicit one, for every solver) and `converged` come from `newton_polish`.
     """
     dtype = source.dtype
     if jax.config.jax_enable_x64 and dtype != jnp.float64:
@@ -156,15 +156,25 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     # them, its optimum does not, and the tolerances are absolute (Cauchy, float32: weights times
     # 1e20 left every fit unconverged; times 1e-20, fits 8e-4 rad off were converged)
     w = w / _closed.power_of_two(jnp.max(jnp.where(w > 0, w, 0.0), initial=0.0))
-    q, t, s, _, steps1 = _solve_in_chart(source, target, w, q0, t0, s0, polish=False, **opts)
-    q, t, s, converged, steps2 = _solve_in_chart(source, target, w, q, t, s, polish=True, **opts)
+    data = (source, target, w, jnp.asarray(opts.pop("loss_scale"), source.dtype))
+    fixed = jax.lax.stop_gradient(data)
+
+    def solve(_, carry):  # a loop, not two calls: one copy of the solver's program (~0.2 MB of HLO)
+        q, t, s, _, steps = carry
+        q, t, s, converged, more = _solve_in_chart(*fixed, q, t, s, **opts)
+        return q, t, s, converged, steps + more
+
+    first = jax.lax.stop_gradient((q0, t0, s0)) + (jnp.zeros((), bool), jnp.zeros((), jnp.int32))
+    q, t, s, converged, steps = jax.lax.fori_loop(0, 2, solve, first)
+    (q, t, s), converged = newton_polish((q, t, s), data, converged, opts["atol"], translation=opts["translation"],
+                                         scale=opts["scale"], loss=opts["loss"])
     # a minimiser that ended above its start's cost (beyond rounding) did not find the minimum it started in
     # (Gauss–Newton, which has no line search, ran from 2.5 rad off to translations of ~1e10 in the
     # flat tail of a Cauchy loss, where the Hessian underflows to 0 and passes every local test)
-    cost = functools.partial(_cost, source=source, target=target, w=w, **opts)
+    cost = functools.partial(_cost, source=source, target=target, w=w, loss_scale=data[3], **opts)
     start = cost(q0, t0, s0)  # to rounding: a start at the optimum ends level with it
     converged = converged & (cost(q, t, s) <= start + jnp.sqrt(jnp.finfo(start.dtype).eps) * jnp.abs(start))
-    return q, t * unit, s, converged, steps1 + steps2
+    return q, t * unit, s, converged, steps
 
 
 def _cost(q, t, s, *, source, target, w, translation, scale, loss, loss_scale, **_):
@@ -214,69 +224,116 @@ def _run(residual, y0, args, solver, rtol, atol, max_steps):
     return _run_optimistix(residual, y0, args, solver, rtol, atol, max_steps)
 
 
-def _solve_in_chart(source, target, w, q0, t0, s0, *, translation, scale, loss, loss_scale, solver, rtol, atol,
-                    max_steps, polish):
-    """One solve in the chart at `(q0, t0, s0)`, on constants; then (`polish`) `newton_polish` at
-    its answer, which gives the value its last digits, the implicit derivative and `converged`."""
+def _solve_in_chart(source, target, w, loss_scale, q0, t0, s0, *, translation, scale, loss, solver, rtol, atol,
+                    max_steps):
+    """One solve in the chart at `(q0, t0, s0)`, on constants (values only): returns (q, t, s, converged, steps)."""
     p = 3 + 3 * translation + scale
-    args = jax.lax.stop_gradient((q0, t0, s0)) + (source, target, w)
-    if loss is not None:
-        args += (jnp.asarray(loss_scale, source.dtype),)
+    args = (q0, t0, s0, source, target, w, loss_scale)
     residual = _residual_fn(translation, scale, loss)
     # every solver iterates on constants: optimistix's implicit adjoint and jaxopt's `custom_root`
-    # (reverse mode only, ~40 s to compile per solver) are never traced
-    y, converged, steps = _run(residual, jnp.zeros(p, source.dtype), jax.lax.stop_gradient(args), solver, rtol,
-                               atol, max_steps)
-    y = jax.lax.stop_gradient(y)
+    # (reverse mode only, ~40 s to compile per solver) are never traced; the derivative is the
+    # Newton polish's (`newton_polish`)
+    y, converged, steps = _run(residual, jnp.zeros(p, source.dtype), args, solver, rtol, atol, max_steps)
     converged = converged | _stationary(residual, y, args, atol)
-    q, t, s = _unpack(y, *args[:3], translation, scale)
-    if polish:
-        # in the Gibbs chart at the answer (`_chart_quat`): the same gradient and Hessian at 0 as
-        # the exponential chart, and a far smaller program to differentiate twice (and thrice,
-        # for a gradient through the fit) than `from_rotvec`'s branches
-        args = jax.lax.stop_gradient((q, t, s)) + args[3:]
-        gibbs = _residual_fn(translation, scale, loss, _chart_quat)
-        d, converged = newton_polish(gibbs, jnp.zeros(p, source.dtype), args, converged, atol)
-        q, t, s = _unpack(d, *args[:3], translation, scale, _chart_quat)
-    return q, t, s, converged, steps
+    return *_unpack(y, q0, t0, s0, translation, scale), converged, steps.astype(jnp.int32)
 
 
-def newton_polish(residual, y, args, converged, atol):
-    """`(y*, converged)` -> the (constant) answer y* of f = ½‖r(y; args)‖² polished by one Newton
-    step and `_CHORD_STEPS` chord steps, and whether that answer is certified a minimum.
+def newton_polish(centre, data, converged, atol, *, translation, scale, loss):
+    """`((q*, t*, s*), converged)` -> the (constant) answer of f = ½ Σ wᵢ ρ(‖rᵢ‖²) polished by one
+    Newton step and `_CHORD_STEPS` chord steps in the Gibbs chart at it (`_chart_quat`), and
+    whether that answer is certified a minimum. `data = (source, target, w, loss_scale)`, live.
 
-    At a minimum the gradient g(y*; args) is 0, so `y* − H⁻¹ g` has the value y* (polished: the
+    At a minimum the gradient g(0; data) is 0, so `y = −H⁻¹ g` has the value 0 (a polish: the
     step squares the error the solver's tolerance left) and, by the implicit function theorem,
-    the minimiser's first derivative `−H⁻¹ ∂g/∂args`, in plain jnp, forward and reverse. H is
-    held constant: its derivative multiplies g = 0, and differentiating it took the gradient
-    through a robust fit's third derivatives. The chord steps (`−H⁻¹ g` with the same H, one
-    gradient each, values only) finish what one Newton step leaves on a flat objective, where f
-    is far from quadratic. Each step moves the value only if it is ≤ √atol with H positive
-    definite (`_derivative_step`): away from the optimum a Newton step may go anywhere.
+    the minimiser's first derivative `−H⁻¹ ∂g/∂data`, in plain jnp, forward and reverse. g and H
+    are point sums in closed form (`robust_derivatives`), not autodiff of the residuals: H is held
+    constant (its derivative multiplies g = 0; differentiating it took the gradient through a
+    robust fit's third derivatives), and `jax.hessian` of the residuals made the polish most of
+    the fit's program (0.72 -> 1.08 MB of HLO). The chord steps (`−H⁻¹ g'` with the same H, g' the
+    gradient in the chart at the point reached, values only) finish what one Newton step leaves on
+    a flat objective, where f is far from quadratic; they end where g' = 0, the same optimum. Each
+    step moves the value only if it is ≤ √atol with H positive definite (`_derivative_step`):
+    away from the optimum a Newton step may go anywhere.
 
     Certified as the least-squares fits are: H positive definite and the last step ≤ atol (on a
     flat objective, Cauchy, every residual in the tail, float32, the solvers' own tests had passed
-    answers up to 3.7e-3 rad from the minimum; now ≤ 6.2e-7 for Levenberg–Marquardt, ≤ 2e-6 for
-    every solver). Where H is singular (degenerate data) the solver's own test stands, provided H
-    has no negative curvature: first-order tests alone passed answers that ran away to the flat
-    tail of a robust loss (from 2.5 rad starts, Gauss–Newton stopped with the translation at
-    ~1e10, the gradient there ~1/‖t‖, the curvature negative, and reported 53 of 200 float32
-    problems converged).
+    answers up to 3.7e-3 rad from the minimum; now ≤ 1.3e-6 rad for every solver). Where H is
+    singular (degenerate data) the solver's own test stands, provided H has no negative
+    curvature: first-order tests alone passed answers that ran away to the flat tail of a robust
+    loss (from 2.5 rad starts, Gauss–Newton stopped with the translation at ~1e10, the gradient
+    there ~1/‖t‖, the curvature negative, and reported 53 of 200 float32 problems converged).
     """
-    fixed = jax.lax.stop_gradient(args)
-    solve, definite, curved_up = _hessian_solver(jax.hessian(_objective(residual, fixed))(y))
-    y = y + _derivative_step(-solve(jax.grad(_objective(residual, args))(y)), definite, _iteration_tol(atol))
-    gradient = jax.grad(_objective(residual, fixed))
+    options = dict(translation=translation, scale=scale, loss=loss)
+    centre, fixed = jax.lax.stop_gradient((centre, data))
+    g, h = robust_derivatives(centre, data, **options)
+    solve, definite, curved_up = _hessian_solver(jax.lax.stop_gradient(h))
+    y = _derivative_step(-solve(g), definite, _iteration_tol(atol))
 
     def chord(_, carry):  # a loop, not unrolled: one copy of the gradient's program
         moved, _ = carry
-        step = -solve(gradient(jax.lax.stop_gradient(y + moved)))
+        at = _unpack(jax.lax.stop_gradient(y) + moved, *centre, translation, scale, _chart_quat)
+        step = -solve(robust_derivatives(at, fixed, hessian=False, **options))
         size = jnp.max(jnp.abs(step))
         return moved + jnp.where(definite & (size <= _iteration_tol(atol)), step, 0.0), size
 
     moved, size = jax.lax.fori_loop(0, _CHORD_STEPS + 1, chord, (jnp.zeros_like(y), jnp.zeros((), y.dtype)))
     # the last step measured is the certificate; the value keeps the derivative of the Newton step
-    return y + jax.lax.stop_gradient(moved), jnp.where(definite, size <= atol, converged & curved_up)
+    y = y + jax.lax.stop_gradient(moved)
+    return _unpack(y, *centre, translation, scale, _chart_quat), jnp.where(definite, size <= atol,
+                                                                           converged & curved_up)
+
+
+def robust_derivatives(centre, data, *, translation, scale, loss, hessian=True):
+    """Gradient g (and Hessian H) of f = ½ Σ wᵢ ρ(eᵢ), eᵢ = ‖rᵢ‖², rᵢ = s R aᵢ + t − bᵢ, at y = 0
+    in the chart at `centre = (q̂, t̂, ŝ)`: q = normalize([1, δ/2]) ⊗ q̂, t = t̂ + τ, s = ŝ e^σ,
+    y = [δ, τ?, σ?]. `data = (source a, target b, w, loss_scale c)`.
+
+    With pᵢ = ŝ R̂ aᵢ the residual's Jacobian is Jᵢ = [−[pᵢ]×, I, pᵢ], and R(δ) p = p + δ × p +
+    ½ δ × (δ × p) + O(δ³) (the same to second order as the exponential chart), so
+
+        uᵢ = Jᵢᵀ rᵢ = [pᵢ × rᵢ, rᵢ, pᵢ · rᵢ],   g = Σ wᵢ ρ'ᵢ uᵢ,
+        H = Σ wᵢ (2 ρ''ᵢ uᵢ uᵢᵀ + ρ'ᵢ (Jᵢᵀ Jᵢ + Σₖ rᵢₖ ∇² rᵢₖ)),
+
+    whose second part has the blocks δδ: (‖p‖² − p·r) I − p pᵀ + ½ (r pᵀ + p rᵀ); δτ: [p]×;
+    δσ: p × r; ττ: I; τσ: p; σσ: ‖p‖² + p·r. Sums over points of products, each one fused
+    reduction: equal to `jax.hessian` of the residuals to rounding (tests), at a fraction of its
+    program.
+    """
+    q, t, s = centre
+    source, target, w, c = data
+    p = s * _rotate(q, source)
+    r = p + t[None, :] - target
+    e = jnp.sum(r * r, axis=-1)
+    d1 = w * _robust.weight(loss, e, c)
+    pr = jnp.sum(p * r, axis=-1, keepdims=True)
+    u = jnp.concatenate([jnp.cross(p, r)] + [r] * translation + [pr] * scale, axis=-1)
+    g = jnp.sum(d1[:, None] * u, axis=0)
+    if not hessian:
+        return g
+    total = lambda x: jnp.sum(d1.reshape(d1.shape + (1,) * (x.ndim - 1)) * x, axis=0)  # noqa: E731
+    pp = jnp.sum(p * p, axis=-1, keepdims=True)
+    rp = total(r[:, :, None] * p[:, None, :])
+    eye = jnp.eye(3, dtype=p.dtype)
+    blocks = [[total(pp - pr)[0] * eye - total(p[:, :, None] * p[:, None, :]) + 0.5 * (rp + rp.T)]]
+    if translation:
+        sp = total(p)
+        blocks[0].append(_skew(sp))
+        blocks.append([_skew(sp).T, jnp.sum(d1) * eye])
+    if scale:
+        column = [total(jnp.cross(p, r))] + [total(p)] * translation
+        for row, x in zip(blocks, column):
+            row.append(x[:, None])
+        blocks.append([x[None, :] for x in column] + [total(pp + pr)[None, :]])
+    d2 = w * _robust.curvature(loss, e, c)
+    h = jnp.block(blocks) + 2.0 * jnp.sum((d2[:, None] * u)[:, :, None] * u[:, None, :], axis=0)
+    return g, h
+
+
+def _skew(v):
+    """[v]×, the matrix of `x ↦ v × x`."""
+    zero = jnp.zeros_like(v[0])
+    return jnp.stack([jnp.stack([zero, -v[2], v[1]]), jnp.stack([v[2], zero, -v[0]]),
+                      jnp.stack([-v[1], v[0], zero])])
 
 
 _CHORD_STEPS = 3  # float32, flat objective: the converged stayed ≤ 7e-6, ≤ 2e-6, ≤ 5e-7 rad off for 0, 1, 3

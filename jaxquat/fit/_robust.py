@@ -4,11 +4,11 @@ All satisfy ρ(e) ≈ e for e ≪ c², so the scale is the residual size at whic
 count less. IRLS weights are ρ'(e); least-squares solvers get rescaled residuals
 `r · sqrt(ρ(e)/e)`, whose squares sum to Σ ρ(eᵢ) exactly.
 
-| name | ρ(e) | weight ρ'(e) |
-|---|---|---|
-| "huber" | e if e ≤ c², else 2c√e − c² | 1, else c/√e |
-| "cauchy" | c² ln(1 + e/c²) | 1/(1 + e/c²) |
-| "geman-mcclure" | e/(1 + e/c²) | 1/(1 + e/c²)² |
+| name | ρ(e) | weight ρ'(e) | curvature ρ''(e) |
+|---|---|---|---|
+| "huber" | e if e ≤ c², else 2c√e − c² | 1, else c/√e | 0, else −c/(2 e^{3/2}) |
+| "cauchy" | c² ln(1 + e/c²) | 1/(1 + e/c²) | −1/(c² (1 + e/c²)²) |
+| "geman-mcclure" | e/(1 + e/c²) | 1/(1 + e/c²)² | −2/(c² (1 + e/c²)³) |
 """
 
 from __future__ import annotations
@@ -34,6 +34,19 @@ def weight(loss: str, e, c):
     if loss == "cauchy":
         return 1.0 / (1.0 + x)
     return 1.0 / ((1.0 + x) * (1.0 + x))
+
+
+def curvature(loss: str, e, c):
+    """ρ''(e), for the Newton polish's Hessian (`_iterative.robust_derivatives`): Huber's is 0
+    up to its switch, where `weight` is 1 (the branch `jax.hessian` takes at e = c² exactly)."""
+    x = e / (c * c)
+    if loss == "huber":
+        big = x > 1.0
+        xs = jnp.where(big, x, 1.0)
+        return jnp.where(big, -0.5 / (c * c * xs * jnp.sqrt(xs)), 0.0)
+    if loss == "cauchy":
+        return -1.0 / (c * c * (1.0 + x) * (1.0 + x))
+    return -2.0 / (c * c * (1.0 + x) * (1.0 + x) * (1.0 + x))
 
 
 def ratio(loss: str, e, c):
