@@ -143,11 +143,17 @@ def compile_times(dtype, solvers):
     t0 = time.perf_counter()  # the closed form's IRLS rounds (a lax.scan: one copy of the solve)
     jax.block_until_ready(jq.fit.pose(js, jt, loss="huber"))
     rows.append(["fit.pose(loss=\"huber\")", "closed", f"{time.perf_counter() - t0:.2f}"])
-    for solver in ("closed", "levenberg-marquardt"):
-        loss = lambda t, solver=solver: jnp.sum(jq.fit.pose(js, t, solver=solver).quaternion[..., 1])  # noqa: E731
+    t0 = time.perf_counter()  # per-point robust residuals, the Newton polish
+    jax.block_until_ready(jq.fit.pose(js, jt, loss="huber", solver="levenberg-marquardt"))
+    rows.append(["fit.pose(loss=\"huber\")", "levenberg-marquardt", f"{time.perf_counter() - t0:.2f}"])
+    for solver, loss in (("closed", None), ("levenberg-marquardt", None), ("levenberg-marquardt", "huber")):
+        def objective(t, solver=solver, loss=loss):
+            return jnp.sum(jq.fit.pose(js, t, solver=solver, loss=loss).quaternion[..., 1])
+
         t0 = time.perf_counter()
-        jax.block_until_ready(jax.grad(loss)(jt))
-        rows.append(["jax.grad(fit.pose)", solver, f"{time.perf_counter() - t0:.2f}"])
+        jax.block_until_ready(jax.grad(objective)(jt))
+        call = "jax.grad(fit.pose)" if loss is None else f"jax.grad(fit.pose(loss=\"{loss}\"))"
+        rows.append([call, solver, f"{time.perf_counter() - t0:.2f}"])
     return rows
 
 
