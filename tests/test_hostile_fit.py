@@ -640,6 +640,45 @@ def test_a_nan_or_zero_key_gives_nan_where_it_is_used(bad):
         assert np.all(np.isnan(out[1:])), method
 
 
+def test_trajectory_fit_flags_keys_the_observations_do_not_determine():
+    # Regression: all-zero observations gave identity keys, converged=True, and nothing said that
+    # any other keys fitted them as well. `degenerate` is checked here against the data: where it
+    # is set, other keys fit exactly as well (the residuals do not change).
+    key_times = jnp.asarray([0.0, 1.0, 2.0])
+    keys = jq.random(jax.random.key(1), (3,))
+    src = jnp.asarray(RNG.normal(size=(60, 3)), jnp.float32)
+
+    def fit(times, src, **kw):
+        times = jnp.asarray(times, jnp.float32)
+        tgt = jq.rotate(jq.interpolate(key_times, keys, times), src)
+        res = jax.jit(functools.partial(jq.fit.trajectory, **kw))(key_times, times, src, tgt)
+        rotated = jq.rotate(jq.interpolate(key_times, res.keys, times), src)
+        return res, lambda other: float(jnp.max(jnp.abs(jq.rotate(jq.interpolate(key_times, other, times), src)
+                                                        - rotated)))
+
+    res, _ = fit(np.linspace(0.0, 2.0, 60), src)
+    assert bool(res.converged) and not bool(res.degenerate)
+    assert float(jnp.max(jq.angle_between(res.keys, keys))) < 1e-5
+    # no observation after t = 0.9: the last key is free (any key there fits as well) ...
+    res, moved = fit(np.linspace(0.0, 0.9, 60), src)
+    assert bool(res.degenerate)
+    assert moved(res.keys.at[2].set(jq.identity())) < 1e-5
+    # ... unless the smoothness term determines it
+    res, _ = fit(np.linspace(0.0, 0.9, 60), src, smoothness=1.0)
+    assert bool(res.converged) and not bool(res.degenerate)
+    # every source vector along one axis: each key turns freely about it
+    axis = jnp.asarray([1.0, 2.0, 3.0]) / np.sqrt(14.0)
+    res, moved = fit(np.linspace(0.0, 2.0, 60), jnp.tile(axis, (60, 1)))
+    assert bool(res.degenerate)
+    assert moved(jq.multiply(res.keys, jq.from_axis_angle(axis, 0.7))) < 1e-5
+    res, _ = fit(np.linspace(0.0, 2.0, 60), jnp.zeros((60, 3)))
+    assert bool(res.degenerate)
+    # a NaN observation: no answer (NaN for the keys it reaches) and nothing said about degeneracy
+    res, _ = fit(np.linspace(0.0, 2.0, 60), src.at[3, 0].set(jnp.nan))
+    assert not bool(res.converged) and not bool(res.degenerate)
+    assert np.isnan(float(res.rms)) and np.all(np.isnan(np.asarray(res.keys[:2])))
+
+
 def test_trajectory_fit_unsorted_keys_and_shape_errors():
     # Regressions: fit.trajectory reported converged=True on unsorted key times; zero
     # observations raised IndexError; a length mismatch named fit.rotation and internal shapes.

@@ -340,10 +340,11 @@ _CHORD_STEPS = 3  # float32, flat objective: the converged stayed ≤ 7e-6, ≤ 
 
 
 def gauss_newton_polish(residual, y, args, converged, atol, steps=6):
-    """`(y*, converged)` -> y* after `steps` Gauss–Newton steps on the constant residuals
-    `r(y; args)`, values only, and whether it is certified: where JᵀJ is positive definite, the
-    last step is ≤ atol, or ≤ √atol where the solver converged too (elsewhere the solver's flag
-    stands). Each step moves only if it is ≤ √atol.
+    """`(y*, converged)` -> `(y, certified, definite)`: y* after `steps` Gauss–Newton steps on the
+    constant residuals `r(y; args)`, values only; whether it is certified: where JᵀJ is positive
+    definite, the last step is ≤ atol, or ≤ √atol where the solver converged too (elsewhere the
+    solver's flag stands); and whether JᵀJ at the last step is positive definite (the data, with
+    any regulariser, determine every unknown). Each step moves only if it is ≤ √atol.
 
     For `fit.trajectory`, whose exact Hessian runs through `interpolate` twice: with it
     (`newton_polish`), one fit compiled 3x the program (6 s -> 16-20 s). The Gauss–Newton
@@ -365,7 +366,7 @@ def gauss_newton_polish(residual, y, args, converged, atol, steps=6):
         return y + jnp.where(definite & near, step, 0.0), definite, (size <= atol) | (converged & near)
 
     y, definite, certified = jax.lax.fori_loop(0, steps, polish, (y, jnp.zeros((), bool), jnp.zeros((), bool)))
-    return y, jnp.where(definite, certified, converged)
+    return y, jnp.where(definite, certified, converged), definite
 
 
 def _hessian_solver(h):

@@ -22,12 +22,17 @@ from ._iterative import _chart_quat, _exp_chart, _sqrt_weight, gauss_newton_poli
 
 
 class TrajectoryResult(eqx.Module):
-    """Result of `jaxquat.fit.trajectory`: `keys` `(K, 4)`, `rms`, `converged`, `steps`."""
+    """Result of `jaxquat.fit.trajectory`: `keys` `(K, 4)`, `rms`, `converged`, `steps`, and
+    `degenerate`: the observations (with the smoothness term) do not determine every key — a key
+    no weighted observation reaches, or one that turns freely about some axis — so that the keys
+    returned are one of many optima (the Gauss–Newton matrix JᵀJ at the answer is singular to
+    rounding). False for a NaN answer (`converged` is False there)."""
 
     keys: Float[Array, "K 4"]
     rms: Float[Array, ""]
     converged: Bool[Array, ""]
     steps: Int[Array, ""]
+    degenerate: Bool[Array, ""]
 
 
 def _initial_keys(key_times, times, source, target, weights):
@@ -66,8 +71,8 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
         loss_scale: its scale, as in `jaxquat.fit.pose`.
 
     Returns:
-        `TrajectoryResult(keys, rms, converged, steps)`; differentiable in the observations by
-        implicit differentiation (valid where `converged`). The keys are polished by
+        `TrajectoryResult(keys, rms, converged, steps, degenerate)`; differentiable in the
+        observations by implicit differentiation (valid where `converged`). The keys are polished by
         Gauss–Newton steps at the solver's answer; `converged` means the last step is ≤ `atol`,
         or ≤ √atol where Levenberg–Marquardt converged too (where JᵀJ is positive definite;
         elsewhere, Levenberg–Marquardt's own test). Float32 data
@@ -169,8 +174,9 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     # the derivative is optimistix's implicit one): without them float32 keys stopped ~1e-4 rad
     # from the optimum, "converged" (Cauchy: 2.5e-5 -> 1.2e-7 rad)
     found = _exp_chart(sol.value.reshape(-1, 3), q0)
-    d, converged = gauss_newton_polish(residual_at(jax.lax.stop_gradient(found), _chart_quat), jnp.zeros_like(y0),
-                                       args, sol.result == optx.RESULTS.successful, atol)
+    d, converged, determined = gauss_newton_polish(residual_at(jax.lax.stop_gradient(found), _chart_quat),
+                                                   jnp.zeros_like(y0), args, sol.result == optx.RESULTS.successful,
+                                                   atol)
     keys = found + jax.lax.stop_gradient(_chart_quat(d.reshape(-1, 3), found) - found)
     q = interpolate(key_times, keys, times, method=method)
     e = jnp.sum((rotate(q, source) - target) ** 2, axis=-1)
@@ -182,6 +188,8 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
     valid = increasing(key_times) & ~jnp.any(weights < 0) & (loss_scale > 0) & (smoothness >= 0)
     keys = jnp.where(valid, jnp.where(keys[..., :1] < 0, -keys, keys), jnp.nan)
     rms = jnp.where(valid, rms, jnp.nan)
-    converged = converged & jnp.all(jnp.isfinite(keys)) & jnp.isfinite(rms)
-    return TrajectoryResult(keys=keys, rms=rms, converged=converged,
-                            steps=jnp.asarray(sol.stats["num_steps"], jnp.int32))
+    answered = jnp.all(jnp.isfinite(keys)) & jnp.isfinite(rms)
+    # before this flag, all-zero observations gave identity keys with converged=True and no sign
+    # that any other keys fitted them as well
+    return TrajectoryResult(keys=keys, rms=rms, converged=converged & answered,
+                            steps=jnp.asarray(sol.stats["num_steps"], jnp.int32), degenerate=answered & ~determined)
