@@ -239,8 +239,14 @@ def psd_solve(a, r):
         >>> print(psd_solve(jnp.array([[2.0, 0.0], [0.0, 0.0]]), jnp.array([4.0, 0.0])))
         [2. 0.]
     """
-    n = a.shape[-1]
-    low, kept = _psd_pivots(a)
+    return psd_factored_solve(_psd_pivots(a), r)
+
+
+def psd_factored_solve(factor, r):
+    """`psd_solve(a, r)` from `factor = _psd_pivots(a)`: one factorisation for many right-hand
+    sides (each unrolled factorisation is ~n³/3 scalar operations of program to compile)."""
+    low, kept = factor
+    n = len(kept)
     diag = [jnp.where(kept[i], low[i][i], 1.0) for i in range(n)]
     y = [None] * n
     for i in range(n):  # L y = r on the kept pivots

@@ -17,7 +17,7 @@ import jax.scipy.linalg
 import optimistix as optx
 
 from .._algebra import _rotate, multiply
-from .._eig import no_negative_curvature, psd_cholesky, psd_factor_solve, psd_solve
+from .._eig import _psd_pivots, no_negative_curvature, psd_cholesky, psd_factor_solve, psd_factored_solve, psd_solve
 from .._matrix import to_matrix
 from .._rotvec import from_rotvec
 from . import _closed, _robust
@@ -378,8 +378,9 @@ def _hessian_solver(h):
     negative curvature as `no_negative_curvature`.
     """
     p = h.shape[-1]
-    if p <= 8:
-        return functools.partial(psd_solve, h), jnp.all(jnp.diagonal(psd_cholesky(h)) > 0), no_negative_curvature(h)
+    if p <= 8:  # factored once: every solve and the definiteness test share it
+        factor = _psd_pivots(h)
+        return functools.partial(psd_factored_solve, factor), jnp.all(jnp.stack(factor[1])), no_negative_curvature(h)
     values, vectors = jnp.linalg.eigh(h)
     big = jnp.max(jnp.abs(values))
     kept = values > p * jnp.finfo(h.dtype).eps * big
