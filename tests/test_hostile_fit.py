@@ -476,6 +476,47 @@ def test_a_robust_fits_weight_counts_as_repeating_the_point(solver):
     assert_close(weighted.translation, repeated.translation, atol=2e-5)
 
 
+@pytest.mark.parametrize("fit", ["closed", "levenberg-marquardt", "robust-levenberg-marquardt", "trajectory"])
+def test_weights_and_coordinates_up_to_the_largest_float32_fit_as_at_unit_scale(fit):
+    # Regression: units were powers of two 2ᵏ > big, so 2^128 = inf above 2^127 (and 1/2^127, a
+    # subnormal, flushed to 0): weights of 3e38 gave NaN poses (least squares: Σ w overflowed) and
+    # a trajectory of identity keys with rms 0, "converged"; coordinates of 2e38 the same. Weights
+    # of 1e-37 (fitted before too) guard the other end.
+    rng = np.random.default_rng(45)
+    src = np.clip(rng.normal(size=(3, 30, 3)), -3.0, 3.0)
+    truth = jq.random(jax.random.key(5), (3, 1))
+    tgt = np.asarray(jq.rotate(truth, jnp.asarray(src))) + 0.3 + 0.01 * rng.normal(size=src.shape)
+    w = rng.uniform(0.5, 1.0, size=src.shape[:-1])
+    big = float(np.finfo(np.float32).max)
+    if fit == "trajectory":
+        key_times, times = jnp.asarray([0.0, 1.0]), jnp.linspace(0.0, 1.0, 30)
+        tgt = tgt - 0.3
+
+        def run(src, tgt, w, unit):
+            res = jax.vmap(lambda a, b, w: jq.fit.trajectory(key_times, times, a, b, w, loss="cauchy",
+                                                             loss_scale=0.1 * unit))(src, tgt, w)
+            return res.keys, res
+    else:
+        kw = {"solver": fit.removeprefix("robust-")}
+        if fit.startswith("robust"):
+            kw.update(loss="cauchy")
+
+        def run(src, tgt, w, unit):
+            res = jq.fit.pose(src, tgt, w, loss_scale=0.1 * unit, **kw) if "loss" in kw else jq.fit.pose(src, tgt, w, **kw)
+            return res.quaternion, res
+
+    f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
+    reference, _ = run(f32(src), f32(tgt), f32(w), 1.0)
+    cases = [(src, tgt, big * w, 1.0), (src, tgt, 3e38 * w, 1.0), (src, tgt, 1e-37 * w, 1.0)]
+    if fit in ("robust-levenberg-marquardt", "trajectory"):  # least squares' centroid sums overflow there (README)
+        cases.append((5e37 * src, 5e37 * tgt, w, 5e37))  # coordinates up to 1.7e38 > 2^127
+    for a, b, weights, unit in cases:
+        q, res = run(f32(a), f32(b), f32(weights), unit)
+        assert np.all(np.asarray(res.converged)), (fit, unit)
+        assert not np.any(np.asarray(res.degenerate))
+        assert float(jnp.max(jq.angle_between(q, reference))) < 2e-6, (fit, unit)
+
+
 def test_a_trajectory_fits_weight_counts_as_repeating_the_observation(x64):
     # Regression: as above (Σ ρ(wᵢ eᵢ) for Σ wᵢ ρ(eᵢ): ~1e-2 rad apart), and weights times 1e-20
     # stopped at the start, keys 0.47 rad off, "converged" (the solver's tests are absolute).

@@ -51,6 +51,18 @@ def _drop_padding(source, target, w):
     return clean(source), clean(target), jnp.where(drop, 0.0, w)
 
 
+def _moderate_weights(w):
+    """Each problem's weights divided by a power of two near their largest (exact) where that
+    lies outside `2^±(maxexp/2)` (1.8e19 in float32): the fit, its rms and covariance do not
+    change, and no sum of weights overflows (float32 weights of 3e38 gave NaN fits where the
+    answer is well defined) or flushes to zero. Moderate weights are left as given, so the
+    solvers see the same numbers as before."""
+    heaviest = jnp.max(jnp.where(w > 0, w, 0.0), axis=-1, initial=0.0)
+    bound = 2.0 ** (jnp.finfo(w.dtype).maxexp // 2)
+    extreme = (heaviest > bound) | ((heaviest > 0) & (heaviest < 1 / bound))
+    return w / jnp.where(extreme, _closed.power_of_two(heaviest), 1.0)[..., None]
+
+
 def _start(fn, init, batch, dtype):
     """`init` checked against the batch shape, normalised (a non-unit start is a rotation too)."""
     (init,) = as_floats(init)
@@ -111,6 +123,8 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
     work = _upcast(dtype)
     raw = (source, target)
     source, target, w = (x.astype(work) for x in _drop_padding(source, target, w))
+    if weights is not None:
+        w = _moderate_weights(w)
     if init is not None:
         init = _start(f"fit.{fn}", init, source.shape[:-2], work)
     loss_scale = _loss_scale(f"fit.{fn}", loss_scale, source.shape[:-2], work)

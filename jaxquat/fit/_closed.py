@@ -84,10 +84,17 @@ def _outer(u, v):
 
 
 def power_of_two(big):
-    """`2ᵏ` with `big < 2ᵏ ≤ 2 big` (exact to divide by); 1 where `big` is 0 or not finite."""
+    """`2ᵏ` with `big < 2ᵏ ≤ 2 big` (exact to divide by), at most `2^(maxexp − 2)` (2^126 in
+    float32, so `big / 2ᵏ` < 4); 1 where `big` is 0 or not finite.
+
+    The cap: 2^128 overflows to inf, and XLA divides by 2^127 as a multiply by its reciprocal,
+    a subnormal that the CPU flushes to 0 — either way weights or coordinates above 2^127 all
+    became 0 (`fit.trajectory` returned identity keys, converged; `fit.pose` reported the fit of
+    no points). 2^-126 is the smallest normal number."""
     big = jax.lax.stop_gradient(big)
     usable = (big > 0) & jnp.isfinite(big)
-    return jnp.where(usable, jnp.ldexp(jnp.ones_like(big), jnp.frexp(jnp.where(usable, big, 1.0))[1]), 1.0)
+    exponent = jnp.minimum(jnp.frexp(jnp.where(usable, big, 1.0))[1], jnp.finfo(big.dtype).maxexp - 2)
+    return jnp.where(usable, jnp.ldexp(jnp.ones_like(big), exponent), 1.0)
 
 
 def coordinate_unit(source, target, axis=(-2, -1)):
