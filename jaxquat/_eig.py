@@ -156,7 +156,7 @@ def _top_eigh_jvp(primals, tangents):
     return (lam, v, gap), (dlam, jnp.where(simple[..., None], dv, 0.0), jnp.zeros_like(gap))
 
 
-def _psd_pivots(a):
+def psd_pivots(a):
     """Unrolled semi-definite Cholesky of symmetric `a` `(..., n, n)`: (lower entries, kept pivots).
 
     A pivot at or below `n eps tr(a)` (rank deficiency up to rounding: noise-free or coplanar
@@ -196,7 +196,7 @@ def psd_cholesky(a):
          [2. 0.]]
     """
     n = a.shape[-1]
-    low, _ = _psd_pivots(a)
+    low, _ = psd_pivots(a)
     zero = jnp.zeros_like(a[..., 0, 0])
     return jnp.stack([jnp.stack([low[i][j] if j <= i else zero for j in range(n)], axis=-1) for i in range(n)],
                      axis=-2)
@@ -209,7 +209,7 @@ def no_negative_curvature(a):
     matrix), False where `a` has a clearly negative eigenvalue (at a saddle or a maximum of the
     function whose Hessian it is) or NaN entries. `μ` bounds `√eps ‖a‖₂` from above without
     squaring entries (a Frobenius norm overflowed float32 above ~1e19 and underflowed to 0 below
-    ~1e-19, which passed any tiny indefinite matrix). The semi-definite Cholesky (`_psd_pivots`) of
+    ~1e-19, which passed any tiny indefinite matrix). The semi-definite Cholesky (`psd_pivots`) of
     `a + μ I` keeps every pivot exactly when its smallest eigenvalue is above its rounding level
     (`n eps tr`, far below `μ` for n ≤ 4). Unrolled like `psd_cholesky`: no LAPACK call, so it
     partitions along a sharded batch.
@@ -222,7 +222,7 @@ def no_negative_curvature(a):
     """
     n = a.shape[-1]
     mu = n * jnp.sqrt(jnp.finfo(a.dtype).eps) * jnp.max(jnp.abs(a), axis=(-2, -1))
-    _, kept = _psd_pivots(a + mu[..., None, None] * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape))
+    _, kept = psd_pivots(a + mu[..., None, None] * jnp.broadcast_to(jnp.eye(n, dtype=a.dtype), a.shape))
     return functools.reduce(jnp.logical_and, kept) | (mu == 0)
 
 
@@ -239,11 +239,11 @@ def psd_solve(a, r):
         >>> print(psd_solve(jnp.array([[2.0, 0.0], [0.0, 0.0]]), jnp.array([4.0, 0.0])))
         [2. 0.]
     """
-    return psd_factored_solve(_psd_pivots(a), r)
+    return psd_factored_solve(psd_pivots(a), r)
 
 
 def psd_factored_solve(factor, r):
-    """`psd_solve(a, r)` from `factor = _psd_pivots(a)`: one factorisation for many right-hand
+    """`psd_solve(a, r)` from `factor = psd_pivots(a)`: one factorisation for many right-hand
     sides (each unrolled factorisation is ~n³/3 scalar operations of program to compile)."""
     low, kept = factor
     n = len(kept)
@@ -274,7 +274,7 @@ def psd_factor_solve(a, b):
          [0.]]
     """
     n, k = a.shape[-1], b.shape[-1]
-    low, kept = _psd_pivots(a)
+    low, kept = psd_pivots(a)
     diag = [jnp.where(kept[i], low[i][i], 1.0) for i in range(n)]
     x = [[None] * k for _ in range(n)]
     for c in range(k):

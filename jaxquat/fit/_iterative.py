@@ -17,7 +17,7 @@ import jax.scipy.linalg
 import optimistix as optx
 
 from .._algebra import _rotate, multiply
-from .._eig import _psd_pivots, no_negative_curvature, psd_cholesky, psd_factor_solve, psd_factored_solve, psd_solve
+from .._eig import no_negative_curvature, psd_factor_solve, psd_factored_solve, psd_pivots, psd_solve
 from .._matrix import to_matrix
 from .._rotvec import from_rotvec
 from . import _closed, _robust
@@ -379,7 +379,7 @@ def _hessian_solver(h):
     """
     p = h.shape[-1]
     if p <= 8:  # factored once: every solve and the definiteness test share it
-        factor = _psd_pivots(h)
+        factor = psd_pivots(h)
         return functools.partial(psd_factored_solve, factor), jnp.all(jnp.stack(factor[1])), no_negative_curvature(h)
     values, vectors = jnp.linalg.eigh(h)
     big = jnp.max(jnp.abs(values))
@@ -482,9 +482,9 @@ def _newton(q, s, m, scale, collinear=False):
     g, h, _ = _derivatives(q, s, m, scale)
     line_h, line_g = _without_line(q, m, h, g, scale)
     h, g = jnp.where(collinear, line_h, h), jnp.where(collinear, line_g, g)
-    definite = jnp.where(collinear, no_negative_curvature(h) & (s > 0),
-                         jnp.all(jnp.diagonal(psd_cholesky(h)) > 0))
-    return -psd_solve(h, g), definite, h
+    factor = psd_pivots(h)  # one factorisation for the test and the step
+    definite = jnp.where(collinear, no_negative_curvature(h) & (s > 0), jnp.all(jnp.stack(factor[1])))
+    return -psd_factored_solve(factor, g), definite, h
 
 
 def _without_line(q, m, h, g, scale):
