@@ -480,8 +480,9 @@ def test_a_robust_fits_weight_counts_as_repeating_the_point(solver):
 def test_weights_and_coordinates_up_to_the_largest_float32_fit_as_at_unit_scale(fit):
     # Regression: units were powers of two 2ᵏ > big, so 2^128 = inf above 2^127 (and 1/2^127, a
     # subnormal, flushed to 0): weights of 3e38 gave NaN poses (least squares: Σ w overflowed) and
-    # a trajectory of identity keys with rms 0, "converged"; coordinates of 2e38 the same. Weights
-    # of 1e-37 (fitted before too) guard the other end.
+    # a trajectory of identity keys with rms 0, "converged"; coordinates of 2e38 the same (and
+    # least-squares poses NaN: the centroids' sums overflowed). Weights of 1e-37 (fitted before
+    # too) guard the other end.
     rng = np.random.default_rng(45)
     src = np.clip(rng.normal(size=(3, 30, 3)), -3.0, 3.0)
     truth = jq.random(jax.random.key(5), (3, 1))
@@ -508,8 +509,7 @@ def test_weights_and_coordinates_up_to_the_largest_float32_fit_as_at_unit_scale(
     f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
     reference, _ = run(f32(src), f32(tgt), f32(w), 1.0)
     cases = [(src, tgt, big * w, 1.0), (src, tgt, 3e38 * w, 1.0), (src, tgt, 1e-37 * w, 1.0)]
-    if fit in ("robust-levenberg-marquardt", "trajectory"):  # least squares' centroid sums overflow there (README)
-        cases.append((5e37 * src, 5e37 * tgt, w, 5e37))  # coordinates up to 1.7e38 > 2^127
+    cases.append((5e37 * src, 5e37 * tgt, w, 5e37))  # coordinates up to 1.7e38 > 2^127
     for a, b, weights, unit in cases:
         q, res = run(f32(a), f32(b), f32(weights), unit)
         assert np.all(np.asarray(res.converged)), (fit, unit)

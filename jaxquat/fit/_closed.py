@@ -120,11 +120,17 @@ def moments(source, target, w, *, translation: bool, weighted: bool = True) -> M
     ones = lambda: w if weighted else jnp.ones_like(source[..., 0])  # noqa: E731  (`*_like`: sharded as the batch)
 
     def rescaled():
-        x = [source, target]
+        keep = ones()[..., None] > 0
+        x = [jnp.where(keep, v, 0.0) for v in (source, target)]
+        # the centroids' sums in units of the largest coordinate: in the caller's units they
+        # overflow beyond ~finfo.max / Σw (float32 coordinates of 1e38 gave NaN fits)
+        extent = coordinate_unit(*x) if translation else None
         if translation:  # the spread about the centroids sets the unit
-            x = [source - jnp.stack(mu[:3], axis=-1)[..., None, :], target - jnp.stack(mu[3:], axis=-1)[..., None, :]]
-        unit = coordinate_unit(*(jnp.where(ones()[..., None] > 0, v, 0.0) for v in x))
-        return (unit,) + _sums_in_units(source, target, ones(), unit, translation)[1:]
+            centre = _sums_in_units(source, target, ones(), None, translation, extent, centroids_only=True)
+            x = [jnp.where(keep, v - jnp.stack(c, axis=-1)[..., None, :], 0.0)
+                 for v, c in ((source, centre[:3]), (target, centre[3:]))]
+        unit = coordinate_unit(*x)
+        return (unit,) + _sums_in_units(source, target, ones(), unit, translation, extent)[1:]
 
     unit, mu, sums = jax.lax.cond(jnp.all(_representable(wsum, sums)), lambda: (jnp.ones_like(wsum), mu, sums),
                                   rescaled)
@@ -142,17 +148,22 @@ def _representable(wsum, sums):
     return ((wsum <= 0) | ((spread >= 1 / hi) & (spread <= hi))) & (cross <= hi)  # NaN: False
 
 
-def _sums_in_units(source, target, w, unit, translation):
+def _sums_in_units(source, target, w, unit, translation, extent=None, centroids_only=False):
     """`(Σ w, centroids (6, in units of `unit`), second-moment sums)` of the points times
-    `1/unit` (`unit` None: 1, the points as given): the passes over the points (see `_assemble`)."""
+    `1/unit` (`unit` None: 1, the points as given): the passes over the points (see `_assemble`).
+    The centroids' sums are taken in units of `extent` (None: the caller's), a power of two (exact);
+    `centroids_only`: the 6 centroids in the caller's units alone."""
     inv = (1 / unit)[..., None] if unit is not None else None
     scaled = (lambda x: x * inv) if unit is not None else (lambda x: x)  # noqa: E731
     sc = [source[..., i] for i in range(3)]
     tc = [target[..., i] for i in range(3)]
     if translation:
-        wsum, *first = _sums([w] + [w * x for x in sc + tc])
+        shrink = (lambda x: x * (1 / extent)[..., None]) if extent is not None else (lambda x: x)  # noqa: E731
+        wsum, *first = _sums([w] + [w * shrink(x) for x in sc + tc])
         wsafe = jnp.where(wsum > 0, wsum, 1.0)
-        mu = [x / wsafe for x in first]
+        mu = [x / wsafe * extent if extent is not None else x / wsafe for x in first]
+        if centroids_only:
+            return mu
         ac = [scaled(sc[i] - mu[i][..., None]) for i in range(3)]
         bc = [scaled(tc[i] - mu[3 + i][..., None]) for i in range(3)]
         mu = [x * inv[..., 0] for x in mu] if unit is not None else mu
@@ -175,8 +186,8 @@ def _assemble(unit, wsum, mu, sums, translation) -> Moments:
     rᵃ = Σ wᵢ aᵢ (0 but for the centroid's rounding), and corrects with it — the corrected
     two-pass algorithm (Chan, Golub & LeVeque 1983): ā += rᵃ/W, Caa −= rᵃ rᵃᵀ/W,
     Cab −= rᵃ rᵇᵀ/W, exact for any centroid error. (The centroids' sums are in the points' own
-    units: they overflow only for coordinates beyond ~`finfo.max / Σ wᵢ`.) A rotation: one
-    pass, about the origin."""
+    units, which overflow for coordinates beyond ~`finfo.max / Σ wᵢ`; `moments`' rescaled branch
+    then takes them in units of the largest coordinate.) A rotation: one pass, about the origin."""
     caa, cab = _matrices(sums)
     if not translation:
         zero = jnp.zeros_like(jnp.stack([wsum] * 3, axis=-1))  # `*_like`: keeps the batch's sharding

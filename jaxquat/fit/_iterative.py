@@ -52,18 +52,18 @@ def _sqrt_weight(w):
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, w, 1.0)), 0.0)
 
 
-def _residual_fn(translation, scale, loss, chart=_exp_chart):
-    """The per-point residuals in the chart, `residual(y, (q0, t0, s0, source, target, w[, loss_scale]))`.
+def _residual_fn(translation, scale, loss):
+    """The per-point residuals in the exponential chart, `residual(y, (q0, t0, s0, source, target, w[, loss_scale]))`,
+    for the solvers (on constants), the stationarity test, the cost and the covariance.
 
     Every array the residual depends on, `loss_scale` included, travels in `args`, never in the
-    closure: implicit differentiation (`newton_polish`; before it, optimistix's adjoint and
-    jaxopt's `custom_root`) differentiates only explicit arguments, and a traced `loss_scale` closed
-    over (the default scale is estimated from the data) leaked into the derivative's program
-    ("No constant handler for DynamicJaxprTracer").
+    closure: a traced `loss_scale` closed over (the default scale is estimated from the data)
+    leaked into optimistix's and jaxopt's derivative programs when they were traced ("No constant
+    handler for DynamicJaxprTracer"; the derivative is now `newton_polish`'s).
     """
     def residual(y, args):
         q0, t0, s0, source, target, w, *loss_scale = args
-        q, t, s = _unpack(y, q0, t0, s0, translation, scale, chart)
+        q, t, s = _unpack(y, q0, t0, s0, translation, scale)
         r = _closed.residuals(q, t, s, source, target)
         # squares summing to Σ wᵢ ρ(eᵢ), with eᵢ the unweighted ‖rᵢ‖² (ρ of the weighted square,
         # ρ(wᵢ eᵢ), was a different objective: IRLS and the docs weight the loss, not its argument)
