@@ -9,7 +9,7 @@ from ._algebra import Quat
 from ._checks import check_nonnegative
 from ._eig import top_eigh
 from ._public import public
-from ._safe import rescale
+from ._safe import power_of_two_scale, rescale
 from ._shapes import as_floats, batch_shape, check_last
 
 
@@ -30,7 +30,8 @@ def mean(q: ArrayLike, weights: ArrayLike | None = None) -> Quat:
     > F. L. Markley, Y. Cheng, J. L. Crassidis, Y. Oshman, "Averaging quaternions",
     > J. Guidance, Control, and Dynamics 30(4), 2007.
 
-    Hostile input: any magnitude of `qᵢ` (rescaled by a power of two before squaring); a
+    Hostile input: any magnitude of `qᵢ` (rescaled by a power of two before squaring) and of
+    the weights, up to the largest finite number (rescaled likewise); a
     zero-weight row is ignored exactly, even if it holds NaN, inf or zeros (padding); no weight
     at all (M = 0, or every weight 0) has no mean and gives NaN, as does a negative weight
     when traced (concrete negative weights are a `ValueError`); a zero or NaN `qᵢ` with
@@ -70,6 +71,11 @@ def _top(q, weights):
     drop = weights == 0
     q = jnp.where(drop[..., None], jnp.ones_like(q), q)
     weights = jnp.where(drop, 0.0, weights)
+    # relative to the largest weight (a power of two: exact, a constant for autodiff; the mean is
+    # invariant to the weights' scale): float32 weights of 3e38 gave NaN (their sum overflowed),
+    # and weights of 1e-37 a mean 0.32 rad off (the eigen-solver's products flushed to zero)
+    scale, _ = power_of_two_scale(jnp.max(jnp.where(weights > 0, weights, 0.0), axis=-1, initial=0.0))
+    weights = weights * scale[..., None]
     a = jnp.einsum("...m,...mi,...mj->...ij", weights, *(2 * (_unit(q),)))
     _, v, _ = top_eigh(a)
     v = jnp.where(v[..., :1] < 0, -v, v)

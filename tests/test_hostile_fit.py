@@ -624,6 +624,24 @@ def test_mean_is_scale_invariant_over_the_whole_float32_range():
         assert_close((np.asarray(grad(near * c)) * c)[normal], g1[normal], 2e-6 * np.abs(g1).max())
 
 
+def test_mean_weights_mean_the_same_up_to_the_largest_float32():
+    # Regression: float32 weights of 3e38 gave NaN (their sum overflowed) and weights of 1e-37 a
+    # mean 0.32 rad from SciPy's (the eigen-solver's products flushed to zero), with no flag.
+    qs = random_quats(np.random.default_rng(9), 50)
+    w = np.random.default_rng(10).uniform(0.5, 1.0, 50)
+    ref = from_scipy(Rotation.from_quat(qs[:, [1, 2, 3, 0]]).mean(weights=w))
+    big = float(np.finfo(np.float32).max)
+    for c in (1.0, 1e-37, 1e-20, 1e20, 3e38, big / w.max()):
+        out = jax.jit(jq.mean)(jnp.asarray(qs, jnp.float32), jnp.asarray(c * w, jnp.float32))
+        assert_quat_close(out, ref, 2e-5)
+    # the derivative in the weights does not change with their scale where it stays normal
+    grad = jax.jit(jax.grad(lambda w: jnp.sum(jq.mean(jnp.asarray(qs, jnp.float32), w) * jnp.array([0.1, 0.7, -0.4, 0.2]))))
+    g1 = np.asarray(grad(jnp.asarray(w, jnp.float32)))
+    for k in (-120, -60, 60):
+        c = np.float32(2.0**k)
+        assert_close(np.asarray(grad(jnp.asarray(w * c, jnp.float32))) * c, g1, 1e-5 * np.abs(g1).max())
+
+
 # --- item 6: interpolation --------------------------------------------------------------------
 KT = np.array([0.0, 1.0, 2.5, 3.0])
 KQ = np.asarray(jq.multiply(jq.from_axis_angle(jnp.array([0.2, 1.0, -0.4]), jnp.asarray([0.0, 0.8, 1.5, 2.4])),
