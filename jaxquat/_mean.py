@@ -9,7 +9,7 @@ from ._algebra import Quat
 from ._checks import check_nonnegative
 from ._eig import top_eigh
 from ._public import public
-from ._safe import power_of_two_scale, rescale
+from ._safe import relative_weights, rescale
 from ._shapes import as_floats, batch_shape, check_last
 
 
@@ -71,11 +71,9 @@ def _top(q, weights):
     drop = weights == 0
     q = jnp.where(drop[..., None], jnp.ones_like(q), q)
     weights = jnp.where(drop, 0.0, weights)
-    # relative to the largest weight (a power of two: exact, a constant for autodiff; the mean is
-    # invariant to the weights' scale): float32 weights of 3e38 gave NaN (their sum overflowed),
-    # and weights of 1e-37 a mean 0.32 rad off (the eigen-solver's products flushed to zero)
-    scale, _ = power_of_two_scale(jnp.max(jnp.where(weights > 0, weights, 0.0), axis=-1, initial=0.0))
-    weights = weights * scale[..., None]
+    # the mean is invariant to the weights' scale: float32 weights of 3e38 gave NaN (their sum
+    # overflowed), and weights of 1e-37 a mean 0.32 rad off (the eigen-solver's products flushed)
+    weights = relative_weights(weights)
     a = jnp.einsum("...m,...mi,...mj->...ij", weights, *(2 * (_unit(q),)))
     _, v, _ = top_eigh(a)
     v = jnp.where(v[..., :1] < 0, -v, v)

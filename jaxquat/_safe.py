@@ -365,6 +365,16 @@ def power_of_two_scale(big):
     return _scale_from_bits(lax.bitcast_convert_type(lax.stop_gradient(big), _INT[info.bits]), info)
 
 
+def relative_weights(w):
+    """`w` `(..., M)` times the power of two that brings its largest positive entry to [1, 2):
+    exact, and a constant for autodiff. For functions invariant to the weights' overall scale
+    (weighted means `Σ wᵢ xᵢ / Σ wᵢ`, the chordal mean's matrix), whose sums overflowed near
+    `finfo.max` (float32 weights of 3e38 gave NaN, or 0 for `losses.pose_point_transfer`) and
+    whose products flushed to zero near the smallest normal number."""
+    scale, _ = power_of_two_scale(jnp.max(jnp.where(w > 0, w, 0.0), axis=-1, initial=0.0))
+    return w * scale[..., None]
+
+
 def _exponent_bias(info):
     """The exponent bias of a float type: 127 for float32, 1023 for float64."""
     return (1 << (info.bits - info.nmant - 2)) - 1

@@ -38,7 +38,7 @@ from jaxtyping import Array, ArrayLike, Float
 from . import _components as C
 from ._algebra import angle_between, angle_between_squared, rotate
 from ._public import public
-from ._safe import power_of_two_scale, rescale, sqrt0
+from ._safe import power_of_two_scale, relative_weights, rescale, sqrt0
 from ._shapes import batch_shape, prepare, quats
 
 Scalar = Float[Array, "*batch"]
@@ -278,6 +278,7 @@ def point_transfer(
     moved = rotate(q, points) + t
     moved_target = rotate(q_target, points) + t_target
     err = jnp.sum((moved - moved_target) ** 2, axis=-1)
+    weights = relative_weights(weights)  # Σ w overflowed for weights near finfo.max (NaN)
     return jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)
 
 

@@ -169,6 +169,24 @@ def test_point_transfer_matches_numpy_and_broadcasts(x64):
     assert_close(jq.losses.point_transfer(-2.0 * q, t, qt, tt, x), err.mean(-1), atol=1e-12)
 
 
+def test_point_transfer_weights_mean_the_same_up_to_the_largest_float32():
+    # Regression: Σ w overflowed for float32 weights near finfo.max: point_transfer gave NaN and
+    # pose_point_transfer 0 (a perfect score for poses 0.3 rad apart).
+    rng = np.random.default_rng(5)
+    q, qt = random_quats(rng, 4), random_quats(rng, 4)
+    t, tt = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    x = rng.normal(size=(9, 3))
+    w = rng.uniform(0.5, 1.0, size=(4, 9))
+    moved = np.einsum("bij,mj->bmi", scipy_rotation(q).as_matrix(), x) + t[:, None]
+    moved_t = np.einsum("bij,mj->bmi", scipy_rotation(qt).as_matrix(), x) + tt[:, None]
+    expected = np.sum(w * np.sum((moved - moved_t) ** 2, -1), -1) / np.sum(w, -1)
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    a, b = jq.pose.from_parts(f32(q), f32(t)), jq.pose.from_parts(f32(qt), f32(tt))
+    for c in (1.0, 1e-37, 3e38, float(np.finfo(np.float32).max) / w.max()):
+        assert_close(jq.losses.point_transfer(f32(q), f32(t), f32(qt), f32(tt), f32(x), f32(c * w)), expected, atol=0, rtol=1e-5)
+        assert_close(jq.losses.pose_point_transfer(b, a, f32(x), f32(c * w)), expected, atol=0, rtol=1e-5)
+
+
 @pytest.mark.parametrize("theta", [0.0, 1e-8, 0.5, np.pi])
 def test_point_transfer_check_grads_order2(theta, x64):
     q, p = (jnp.asarray(x) for x in _pair(theta))

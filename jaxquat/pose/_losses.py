@@ -14,7 +14,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from .. import _components as C
 from .._public import public
-from .._safe import rescale, rescale_nonzero, sqrt0
+from .._safe import relative_weights, rescale, rescale_nonzero, sqrt0
 from .._shapes import batch_shape, prepare
 from ._algebra import difference_c, pack, rotate, rotation_offset, split
 from ._explog import log
@@ -143,5 +143,6 @@ def pose_point_transfer(a: ArrayLike, b: ArrayLike, points: ArrayLike, weights: 
     dot = jnp.where((ua > 0) & (ub > 0), dot, jnp.nan)  # a zero q_b has no rotation (vec is rounding)
     turn = rotation_offset((dot, *vec), rotate(qa, x))
     err = C.sumsq(*(o + (sb - sa) for o, sa, sb in zip(turn, ta, tb)))
-    weights = jnp.broadcast_to(weights, batch + (m,)).astype(work)
+    # relative to the largest (exact): weights of 3e38 gave 0 in float32 (Σ w overflowed to inf)
+    weights = relative_weights(jnp.broadcast_to(weights, batch + (m,)).astype(work))
     return (jnp.sum(weights * err, axis=-1) / jnp.sum(weights, axis=-1)).astype(dtype)
