@@ -12,6 +12,7 @@ from jax.sharding import PartitionSpec as P
 from jaxtyping import ArrayLike
 
 from .._checks import check_nonnegative, check_positive
+from .._safe import relative_weights
 from .._shapes import as_arrays, as_floats, batch_shape, check_last
 from .._sharding import batch_parallel, explicit_mesh_in_context, explicit_spec
 from . import _closed, _iterative, _robust
@@ -52,15 +53,16 @@ def _drop_padding(source, target, w):
 
 
 def _moderate_weights(w):
-    """Each problem's weights divided by a power of two near their largest (exact) where that
-    lies outside `2^±(maxexp/2)` (1.8e19 in float32): the fit, its rms and covariance do not
-    change, and no sum of weights overflows (float32 weights of 3e38 gave NaN fits where the
-    answer is well defined) or flushes to zero. Moderate weights are left as given, so the
-    solvers see the same numbers as before."""
+    """Each problem's weights relative to their largest (`_safe.relative_weights`: a power of two,
+    exact) where that lies outside `2^±(maxexp/2)` (1.8e19 in float32): the fit, its rms and
+    covariance do not change, and no sum of weights overflows (float32 weights of 3e38 gave NaN
+    fits where the answer is well defined) or flushes to zero. Moderate weights are left as
+    given, so the solvers see the same numbers as before (rescaling them all flipped a
+    rounding-sensitive jaxopt L-BFGS far start in the tests)."""
     heaviest = jnp.max(jnp.where(w > 0, w, 0.0), axis=-1, initial=0.0)
     bound = 2.0 ** (jnp.finfo(w.dtype).maxexp // 2)
     extreme = (heaviest > bound) | ((heaviest > 0) & (heaviest < 1 / bound))
-    return w / jnp.where(extreme, _closed.power_of_two(heaviest), 1.0)[..., None]
+    return jnp.where(extreme[..., None], relative_weights(w), w)
 
 
 def _start(fn, init, batch, dtype):
