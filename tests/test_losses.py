@@ -155,15 +155,21 @@ def test_subgradients_at_kinks(name, x64):
     assert_close(jax.grad(along)(1e-4), -expected, atol=1e-6)
 
 
-def test_point_transfer_matches_numpy_and_broadcasts(x64):
-    rng = np.random.default_rng(3)
-    q, qt = random_quats(rng, 5), random_quats(rng, 5)
-    t, tt = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
-    x = rng.normal(size=(7, 3))
-    w = rng.uniform(0.0, 2.0, size=(5, 7))
+def _point_transfer_problem(seed, batch, m, w_range):
+    """Random pose pairs, points and weights, and the squared distances `(batch, m)` between the
+    points moved by each pair, from SciPy's rotation matrices (the oracle)."""
+    rng = np.random.default_rng(seed)
+    q, qt = random_quats(rng, batch), random_quats(rng, batch)
+    t, tt = rng.normal(size=(batch, 3)), rng.normal(size=(batch, 3))
+    x = rng.normal(size=(m, 3))
+    w = rng.uniform(*w_range, size=(batch, m))
     moved = np.einsum("bij,mj->bmi", scipy_rotation(q).as_matrix(), x) + t[:, None]
     moved_t = np.einsum("bij,mj->bmi", scipy_rotation(qt).as_matrix(), x) + tt[:, None]
-    err = np.sum((moved - moved_t) ** 2, -1)
+    return q, t, qt, tt, x, w, np.sum((moved - moved_t) ** 2, -1)
+
+
+def test_point_transfer_matches_numpy_and_broadcasts(x64):
+    q, t, qt, tt, x, w, err = _point_transfer_problem(3, 5, 7, (0.0, 2.0))
     assert_close(jq.losses.point_transfer(q, t, qt, tt, x, w), np.sum(w * err, -1) / np.sum(w, -1), atol=1e-12)
     assert_close(jq.losses.point_transfer(q, t, qt, tt, x), err.mean(-1), atol=1e-12)
     assert_close(jq.losses.point_transfer(-2.0 * q, t, qt, tt, x), err.mean(-1), atol=1e-12)
@@ -171,15 +177,9 @@ def test_point_transfer_matches_numpy_and_broadcasts(x64):
 
 def test_point_transfer_weights_mean_the_same_up_to_the_largest_float32():
     # Regression: Σ w overflowed for float32 weights near finfo.max: point_transfer gave NaN and
-    # pose_point_transfer 0 (a perfect score for poses 0.3 rad apart).
-    rng = np.random.default_rng(5)
-    q, qt = random_quats(rng, 4), random_quats(rng, 4)
-    t, tt = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
-    x = rng.normal(size=(9, 3))
-    w = rng.uniform(0.5, 1.0, size=(4, 9))
-    moved = np.einsum("bij,mj->bmi", scipy_rotation(q).as_matrix(), x) + t[:, None]
-    moved_t = np.einsum("bij,mj->bmi", scipy_rotation(qt).as_matrix(), x) + tt[:, None]
-    expected = np.sum(w * np.sum((moved - moved_t) ** 2, -1), -1) / np.sum(w, -1)
+    # pose_point_transfer 0 (a perfect score for poses that differ).
+    q, t, qt, tt, x, w, err = _point_transfer_problem(5, 4, 9, (0.5, 1.0))
+    expected = np.sum(w * err, -1) / np.sum(w, -1)
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     a, b = jq.pose.from_parts(f32(q), f32(t)), jq.pose.from_parts(f32(qt), f32(tt))
     for c in (1.0, 1e-37, 3e38, float(np.finfo(np.float32).max) / w.max()):
