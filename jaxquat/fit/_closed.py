@@ -124,13 +124,13 @@ def moments(source, target, w, *, translation: bool, weighted: bool = True) -> M
         x = [jnp.where(keep, v, 0.0) for v in (source, target)]
         # the centroids' sums in units of the largest coordinate: in the caller's units they
         # overflow beyond ~finfo.max / Σw (float32 coordinates of 1e38 gave NaN fits)
-        extent = coordinate_unit(*x) if translation else None
+        centroids = _centroids(source, target, ones(), coordinate_unit(*x)) if translation else None
         if translation:  # the spread about the centroids sets the unit
-            centre = _sums_in_units(source, target, ones(), None, translation, extent, centroids_only=True)
+            centre = centroids[1]
             x = [jnp.where(keep, v - jnp.stack(c, axis=-1)[..., None, :], 0.0)
                  for v, c in ((source, centre[:3]), (target, centre[3:]))]
         unit = coordinate_unit(*x)
-        return (unit,) + _sums_in_units(source, target, ones(), unit, translation, extent)[1:]
+        return (unit,) + _sums_in_units(source, target, ones(), unit, translation, centroids)[1:]
 
     unit, mu, sums = jax.lax.cond(jnp.all(_representable(wsum, sums)), lambda: (jnp.ones_like(wsum), mu, sums),
                                   rescaled)
@@ -148,22 +148,25 @@ def _representable(wsum, sums):
     return ((wsum <= 0) | ((spread >= 1 / hi) & (spread <= hi))) & (cross <= hi)  # NaN: False
 
 
-def _sums_in_units(source, target, w, unit, translation, extent=None, centroids_only=False):
+def _centroids(source, target, w, extent=None):
+    """`(Σ w, the 6 weighted centroids in the caller's units)`: one pass over the points, its sums
+    taken in units of `extent` (a power of two: exact; None: the caller's units)."""
+    shrink = (lambda x: x * (1 / extent)[..., None]) if extent is not None else (lambda x: x)  # noqa: E731
+    wsum, *first = _sums([w] + [w * shrink(x[..., i]) for x in (source, target) for i in range(3)])
+    wsafe = jnp.where(wsum > 0, wsum, 1.0)
+    return wsum, [x / wsafe * extent if extent is not None else x / wsafe for x in first]
+
+
+def _sums_in_units(source, target, w, unit, translation, centroids=None):
     """`(Σ w, centroids (6, in units of `unit`), second-moment sums)` of the points times
     `1/unit` (`unit` None: 1, the points as given): the passes over the points (see `_assemble`).
-    The centroids' sums are taken in units of `extent` (None: the caller's), a power of two (exact);
-    `centroids_only`: the 6 centroids in the caller's units alone."""
+    `centroids`: `_centroids`' answer where the caller has it already."""
     inv = (1 / unit)[..., None] if unit is not None else None
     scaled = (lambda x: x * inv) if unit is not None else (lambda x: x)  # noqa: E731
     sc = [source[..., i] for i in range(3)]
     tc = [target[..., i] for i in range(3)]
     if translation:
-        shrink = (lambda x: x * (1 / extent)[..., None]) if extent is not None else (lambda x: x)  # noqa: E731
-        wsum, *first = _sums([w] + [w * shrink(x) for x in sc + tc])
-        wsafe = jnp.where(wsum > 0, wsum, 1.0)
-        mu = [x / wsafe * extent if extent is not None else x / wsafe for x in first]
-        if centroids_only:
-            return mu
+        wsum, mu = _centroids(source, target, w) if centroids is None else centroids
         ac = [scaled(sc[i] - mu[i][..., None]) for i in range(3)]
         bc = [scaled(tc[i] - mu[3 + i][..., None]) for i in range(3)]
         mu = [x * inv[..., 0] for x in mu] if unit is not None else mu
