@@ -94,3 +94,27 @@ def test_closed_form_gradient_has_the_derivative_of_autodiffs_gradient_in_the_da
 
     for got, want in zip(jax.jacfwd(closed)(data), jax.jacfwd(autodiff)(data)):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(want))))
+
+
+@pytest.mark.parametrize("loss", ["huber", "cauchy"])
+def test_equally_good_answers_of_a_perfect_fit_are_level_in_the_cost_to_its_rounding(loss):
+    # `solve_one` reports a robust fit converged only if its answer costs no more than its start,
+    # to rounding (`_iterative._cost_rounding`). On exact data both cost ~1e-14 in float32, all of
+    # it rounding: answers one float32 rounding apart cost more than √eps of the cost apart (the
+    # old allowance alone), and 2 of 3 perfect Huber Dogleg fits were unconverged when called
+    # eagerly, converged under `jit` (other compiler options, other roundings).
+    rng = np.random.default_rng(0)
+    src = jnp.asarray(rng.integers(-5, 5, size=(10, 3)) / 4.0, jnp.float32)  # ≲ 2: `solve_one`'s units
+    q = jq.random(jax.random.key(1))
+    t = jnp.asarray([0.01, -0.02, 0.03], jnp.float32)
+    tgt = jq.rotate(q, src) + t[None, :]
+    w = jnp.ones(10, jnp.float32)
+    ulp = np.finfo(np.float32).eps
+    nearby = [q] + [jq.normalize(q * (1 + ulp * jnp.asarray(d, jnp.float32)))
+                    for d in np.random.default_rng(1).choice([-2.0, -1.0, 1.0, 2.0], size=(16, 4))]
+    cost = lambda q: _iterative._cost(q, t, jnp.float32(1.0), source=src, target=tgt, w=w, translation=True,  # noqa: E731
+                                      scale=False, loss=loss, loss_scale=jnp.float32(0.5))
+    costs = np.array([float(cost(x)) for x in nearby])
+    spread = costs.max() - costs.min()
+    assert spread > np.sqrt(ulp) * costs.max()  # what the old allowance missed
+    assert spread <= float(_iterative._cost_rounding(jnp.float32(costs.min()), w))

@@ -173,8 +173,19 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     # flat tail of a Cauchy loss, where the Hessian underflows to 0 and passes every local test)
     cost = functools.partial(_cost, source=source, target=target, w=w, loss_scale=data[3], **opts)
     start = cost(q0, t0, s0)  # to rounding: a start at the optimum ends level with it
-    converged = converged & (cost(q, t, s) <= start + jnp.sqrt(jnp.finfo(start.dtype).eps) * jnp.abs(start))
+    converged = converged & (cost(q, t, s) <= start + _cost_rounding(start, w))
     return q, t * unit, s, converged, steps
+
+
+def _cost_rounding(cost, w):
+    """How far two evaluations of the robust cost at equally good answers may differ by rounding:
+    √eps of the cost, and at least the cost of residuals of `16 eps` in every point (coordinates
+    are ≲ 2 in the units `solve_one` works in, so each residual's components round at a few eps).
+    Without the floor, perfect fits (costs of ~1e-14 in float32, all rounding) were unconverged
+    wherever the answer's cost rounded above the start's: 2 of 3 Huber Dogleg fits of exact data,
+    depending on the compiler's options (a fit and the same fit under `jax.grad` disagreed)."""
+    eps = jnp.finfo(cost.dtype).eps
+    return jnp.maximum(jnp.sqrt(eps) * jnp.abs(cost), jnp.sum(w) * (16 * eps) ** 2)
 
 
 def _cost(q, t, s, *, source, target, w, translation, scale, loss, loss_scale, **_):
