@@ -169,6 +169,17 @@ SLOW_CASES = {
         ("loss", {None}, "the cauchy case (the same polish and the same x64 path)"),
     "test_fit.py::test_gradient_through_the_trajectory_fit_matches_central_differences":
         ("loss", {None}, "the cauchy case (the same implicit derivative)"),
+    "test_public.py::test_an_eager_gradient_through_an_iterative_fit_finds_the_answer_in_a_top_level_program":
+        ("loss", {None}, "the cauchy case (the same rule), and for least squares test_fit.py's eager jacfwd and "
+         "jacrev against the closed form (test_iterative_gradients_on_noise_free_padded_isotropic_data_...)"),
+    # jaxopt's L-BFGS and Levenberg-Marquardt cost 84 s and 40 s of one worker here (2-core host):
+    # the certificate under test is the compressed problem's Newton step, shared by every solver
+    "test_hostile_fit.py::test_collinear_fits_from_far_starts_are_converged_only_at_the_optimum":
+        ("solver", {"jaxopt-lbfgs", "jaxopt-levenberg-marquardt"},
+         "the optimistix solvers (bfgs: a quasi-Newton method as L-BFGS) and jaxopt-gauss-newton"),
+    "test_hostile_fit.py::test_perfect_fits_of_collinear_points_are_converged_at_every_scale":
+        ("solver", {"jaxopt-lbfgs", "jaxopt-levenberg-marquardt"},
+         "the optimistix solvers (bfgs: a quasi-Newton method as L-BFGS) and jaxopt-gauss-newton"),
 }
 
 
