@@ -83,6 +83,30 @@ def _top_level() -> bool:
     return _trace_state_clean is not None and _trace_state_clean()
 
 
+def runs_at_top_level(args, kwargs) -> bool:
+    """Whether a jit called with these arguments runs as a top-level program: outside every
+    transformation, or with only concrete arguments under transformations that hand concrete
+    values on to the enclosing evaluation (a `custom_jvp` rule inside an eager `jax.grad`,
+    `jax.jvp` or `jax.jacfwd`: its primals are concrete, the trace is the partial evaluator's,
+    batcher's or JVP's, and each binds a primitive with no tracer among its inputs one level
+    up). Not under a staging trace (a user's `jit`), where even concrete arguments are staged."""
+    if _top_level():
+        return True
+    if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves((args, kwargs))):
+        return False
+    try:  # private: the chain of traces below this one, and the axis environment
+        from jax._src import core
+        from jax._src.interpreters.partial_eval import DynamicJaxprTrace
+    except ImportError:
+        return False
+    trace = core.trace_ctx.trace
+    while trace is not core.eval_trace:
+        if isinstance(trace, DynamicJaxprTrace) or not hasattr(trace, "parent_trace"):
+            return False  # staged (a jit's trace), or a trace of unknown kind
+        trace = trace.parent_trace
+    return core.trace_ctx.axis_env is core.top_axis_env
+
+
 _options_known = True  # until XLA says otherwise (a future XLA:CPU may drop the option)
 
 
@@ -103,18 +127,17 @@ def with_cpu_loop_emitters(fn, jit=jax.jit, when=None, quick_when=None, **jit_kw
         "default": jit(fn, **jit_kwargs),
     }
 
-    def choose(*args, **kwargs) -> str:
+    def choose(*args, _evaluated_call=False, **kwargs) -> str:
         """The name of the variant that this call takes."""
-        if not (_options_known and _top_level() and jax.default_backend() == "cpu"):
+        top = runs_at_top_level(args, kwargs) if _evaluated_call else _top_level()
+        if not (_options_known and top and jax.default_backend() == "cpu"):
             return "default"
         if quick_when is not None and quick_when(args, kwargs):
             return "cpu_quick_compile"
         return "cpu_loop_emitters" if when is None or when(args, kwargs) else "default"
 
-    @functools.wraps(fn)
-    def call(*args, **kwargs):
+    def run(chosen, args, kwargs):
         global _options_known
-        chosen = choose(*args, **kwargs)
         if chosen != "default":
             try:
                 return variants[chosen](*args, **kwargs)
@@ -124,5 +147,14 @@ def with_cpu_loop_emitters(fn, jit=jax.jit, when=None, quick_when=None, **jit_kw
                 _options_known = False
         return variants["default"](*args, **kwargs)
 
-    call.variants, call.choose = variants, choose  # for tests
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        return run(choose(*args, **kwargs), args, kwargs)
+
+    def evaluated(*args, **kwargs):
+        """`call`, taking the options also where concrete arguments are evaluated under a
+        transformation (`runs_at_top_level`: inside a `custom_jvp` rule of an eager derivative)."""
+        return run(choose(*args, _evaluated_call=True, **kwargs), args, kwargs)
+
+    call.variants, call.choose, call.evaluated = variants, choose, evaluated  # `choose` for tests
     return call

@@ -220,3 +220,75 @@ def test_small_top_level_calls_take_the_loop_emitters_and_large_ones_the_default
     assert not _compile.small_call((np.zeros(3),), {"points": np.zeros((limit + 1, 4))})
     (eqn,) = jax.make_jaxpr(jq.to_euler, static_argnums=1)(jnp.ones((3, 4)), "xyz").jaxpr.eqns
     assert eqn.params["compiler_options_kvs"] == ()
+
+
+def test_concrete_arguments_are_evaluated_inside_derivative_rules_but_not_under_a_staging_trace():
+    # `_compile.runs_at_top_level`: a jit called with these arguments runs as a top-level program, so it
+    # may take compiler options (JAX raises ValueError for them on a staged, nested program)
+    from jaxquat._compile import runs_at_top_level
+
+    seen = []
+
+    @jax.custom_jvp
+    def f(x):
+        return 2.0 * x
+
+    @f.defjvp
+    def rule(primals, tangents):
+        seen.append(runs_at_top_level(primals, {}))
+        return f(*primals), 2.0 * tangents[0]
+
+    x = jnp.arange(3.0)
+    assert runs_at_top_level((x,), {})
+    cases = [("grad", lambda: jax.grad(lambda x: f(x).sum())(x), True),
+             ("jvp", lambda: jax.jvp(f, (x,), (x,)), True),
+             ("jacfwd", lambda: jax.jacfwd(f)(x), True),
+             ("jacrev", lambda: jax.jacrev(f)(x), True),
+             ("jit(grad)", lambda: jax.jit(jax.grad(lambda x: f(x).sum()))(x), False),
+             ("vmap(grad), batched", lambda: jax.vmap(jax.grad(lambda x: f(x).sum()))(x[:, None]), False),
+             # a concrete constant under a user's jit is staged all the same
+             ("grad of a constant under jit", lambda: jax.jit(lambda: jax.grad(lambda x: f(x).sum())(x))(), False)]
+    for name, call, expected in cases:
+        seen.clear()
+        jax.block_until_ready(call())
+        assert seen == [expected], name
+    inside = []  # concrete arguments inside a user's jit
+    jax.jit(lambda x: inside.append(runs_at_top_level((jnp.ones(2),), {})) or x)(1.0)
+    assert inside == [False]
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the options are XLA:CPU's")
+@pytest.mark.parametrize("loss", [None, "cauchy"])
+def test_an_eager_gradient_through_an_iterative_fit_finds_the_answer_in_a_top_level_program(loss, monkeypatch):
+    # the derivative rule (`fit._api._fit_iterative`) runs the solver in a program of its own with
+    # the fits' compiler options (before: the whole fit compiled under the transformation with
+    # XLA's defaults, most of the first call), and differentiates the fit given that answer: the
+    # same derivatives as central differences, in both modes.
+    from jaxquat.fit import _api
+
+    rng = np.random.default_rng(5)
+    src = rng.normal(size=(3, 12, 3))
+    q = np.asarray(jq.random(jax.random.key(4), (3,)))
+    tgt = np.asarray(jq.rotate(q[:, None], src)) + 0.05 * rng.normal(size=src.shape) + 0.3
+    src, tgt = jnp.asarray(src, jnp.float32), jnp.asarray(tgt, jnp.float32)
+    opts = dict(solver="levenberg-marquardt", loss=loss, loss_scale=0.1)
+
+    def objective(t):
+        r = jq.fit.pose(src, t, **opts)
+        return jnp.sum(r.quaternion[..., 1:] * jnp.arange(1.0, 4.0)[None, :]) + jnp.sum(r.translation) + jnp.sum(r.rms)
+
+    calls = []
+    quick = _api._linearized_jit.variants["cpu_quick_compile"]
+    monkeypatch.setitem(_api._linearized_jit.variants, "cpu_quick_compile",
+                        lambda *a, **k: calls.append(1) or quick(*a, **k))
+    eager = jax.grad(objective)(tgt)
+    assert calls == [1]  # the search and the pullback's residuals: one program, the fits' options
+    # forward mode, eager: the same rule (traced, the rule is the one every jitted test checks)
+    direction = jnp.asarray(rng.normal(size=src.shape), jnp.float32)
+    _, tangent = jax.jvp(objective, (tgt,), (direction,))
+    np.testing.assert_allclose(float(tangent), float(jnp.sum(eager * direction)), rtol=1e-4)
+    # against central differences, in float64 arithmetic on the float32 fit's answer: the fit's
+    # answer is exact to ~1e-7, steps of 1e-3 resolve the derivative to ~1e-4
+    h = 1e-3
+    central = (objective(tgt + h * direction) - objective(tgt - h * direction)) / (2 * h)
+    np.testing.assert_allclose(float(tangent), float(central), rtol=2e-2, atol=1e-3)

@@ -12,6 +12,7 @@ from jax.sharding import PartitionSpec as P
 from jaxtyping import ArrayLike
 
 from .._checks import check_nonnegative, check_positive
+from .._compile import runs_at_top_level
 from .._safe import relative_weights
 from .._shapes import as_arrays, as_floats, batch_shape, check_last
 from .._sharding import batch_parallel, explicit_mesh_in_context, explicit_spec
@@ -110,14 +111,15 @@ def _batched(fn, spec_of, *args):
     return local(*args)
 
 
-def _iterate(source, target, w, q, t, s, loss_scale, opts):
+def _iterate(source, target, w, q, t, s, loss_scale, solved, opts):
     """Robust losses: vmap the per-point single-problem solver over the flattened batch."""
-    one = lambda *a: _iterative.solve_one(*a[:-1], loss_scale=a[-1], **opts)  # noqa: E731
-    return _batched(one, source, source, target, w, q, t, s, loss_scale)
+    one = lambda *a: _iterative.solve_one(*a[:-2], loss_scale=a[-2], solved=a[-1], **opts)  # noqa: E731
+    return _batched(one, source, source, target, w, q, t, s, loss_scale, solved)
 
 
 def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_scale, irls_steps, init,
-         max_steps, rtol, atol, covariance, residuals, throw):
+         max_steps, rtol, atol, covariance, residuals, throw, found=None):
+    """The fit, and what its solvers found (`_solve`): `(FitResult, found)`."""
     _iterative.check_solver(fn, solver)
     _robust.check_loss(fn, loss)
     source, target, w = _inputs(f"fit.{fn}", source, target, weights)
@@ -132,7 +134,8 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
     loss_scale = _loss_scale(f"fit.{fn}", loss_scale, source.shape[:-2], work)
     result = _solve(source, target, w, translation=translation, scale=scale, solver=solver, loss=loss,
                     loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps,
-                    rtol=rtol, atol=atol, covariance=covariance, weighted=weights is not None)
+                    rtol=rtol, atol=atol, covariance=covariance, weighted=weights is not None, found=found)
+    result, found = result[:-1], result[-1]
     if residuals:  # from the inputs as given: a NaN-padded row shows NaN here, never a made-up value
         q, t, s = (x.astype(dtype) for x in result[:3])
         result = result + (_closed.residuals(q, t, s, *raw),)
@@ -147,12 +150,18 @@ def _fit(fn, source, target, weights, *, translation, scale, solver, loss, loss_
         result = eqx.error_if(result, ~result.converged | result.degenerate,
                               f"jaxquat.fit.{fn}: the fit did not converge or the data are degenerate "
                               "(pass throw=False and read result.converged / result.degenerate per problem).")
-    return result
+    return result, found
 
 
 def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, irls_steps, init, max_steps,
-           rtol, atol, covariance, weighted=True):
-    """The fit on clean inputs in the working dtype: (q, t, s, rms, converged, degenerate, steps, cov)."""
+           rtol, atol, covariance, weighted=True, found=None):
+    """The fit on clean inputs in the working dtype: (q, t, s, rms, converged, degenerate, steps, cov, found).
+
+    `found`: what the closed form and the iterative solver found, `{"start", "solved"}`
+    (constants to the fit: an iterative fit's derivative is the polish's), returned, and when
+    given used instead of solving again: the derivative program at a known answer
+    (`_fit_iterative`).
+    """
     dtype = source.dtype
     rtol = _default_tol(dtype) if rtol is None else rtol
     atol = _default_tol(dtype) if atol is None else atol
@@ -163,15 +172,18 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
     if loss is None:
         m = _closed.moments(source, target, w, translation=translation, weighted=weighted)
         unit = m.unit
-        q, t, s, degenerate = _closed.solve_moments(m, translation=translation, scale=scale)
+        start = _closed.solve_moments(m, translation=translation, scale=scale) if found is None else found["start"]
+        q, t, s, degenerate = start
         steps = jnp.zeros_like(q[..., 0], jnp.int32)
     else:
         unit = _closed.coordinate_unit(source, target)
     inv = 1 / unit
     scaled = lambda x: x * inv[..., None, None]  # noqa: E731
     if loss is not None:
-        q, t, s, degenerate = _closed.irls(scaled(source), scaled(target), w, translation=translation, scale=scale,
-                                           loss=loss, loss_scale=loss_scale * inv, rounds=irls_steps)
+        start = found["start"] if found is not None else _closed.irls(
+            scaled(source), scaled(target), w, translation=translation, scale=scale, loss=loss,
+            loss_scale=loss_scale * inv, rounds=irls_steps)
+        q, t, s, degenerate = start
         t = t * unit[..., None]
         steps = jnp.full_like(q[..., 0], irls_steps, jnp.int32)
     converged = jnp.ones_like(q[..., 0], bool)
@@ -182,19 +194,21 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
         # returned `init`: a finite wrong rotation (with rms NaN). The closed form's verdict holds.
         poisoned = ~jnp.all(jnp.isfinite(q), axis=-1)
         q = init
+    solved = None if found is None else found["solved"]
     if iterative and loss is None:  # least squares: the compressed problem, from the moments
-        one = lambda m, q, s, d: _iterative.solve_compressed(  # noqa: E731
-            m, q, s, d, scale=scale, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
-        q, s, converged, steps = _batched(one, source, m, q, s, degenerate)
+        one = lambda m, q, s, d, solved: _iterative.solve_compressed(  # noqa: E731
+            m, q, s, d, scale=scale, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, solved=solved)
+        q, s, converged, steps, solved = _batched(one, source, m, q, s, degenerate, solved)
         q = jnp.where(q[..., :1] < 0, -q, q)
         t = _closed.translation_of(q, s, m) if translation else t
     elif iterative:
         opts = dict(translation=translation, scale=scale, loss=loss, solver=solver, rtol=rtol, atol=atol,
                     max_steps=max_steps)
-        q, t, s, converged, steps = _iterate(scaled(source), scaled(target), w, q, t * inv[..., None], s,
-                                             loss_scale * inv, opts)
+        q, t, s, converged, steps, solved = _iterate(scaled(source), scaled(target), w, q, t * inv[..., None], s,
+                                                     loss_scale * inv, solved, opts)
         t = t * unit[..., None]
         q = jnp.where(q[..., :1] < 0, -q, q)
+    found = jax.lax.stop_gradient({"start": start, "solved": solved})
     r = _closed.residuals(q, t * inv[..., None], s, scaled(source), scaled(target))
     wsum = jnp.sum(w, axis=-1)
     rms = unit * jnp.sqrt(jnp.sum(w * jnp.sum(r * r, axis=-1), axis=-1) / jnp.where(wsum > 0, wsum, 1.0))
@@ -219,14 +233,89 @@ def _solve(source, target, w, *, translation, scale, solver, loss, loss_scale, i
     # Never converged=True beside a NaN answer (jaxopt's Gauss-Newton reported success on NaN).
     finite = lambda x, k: jnp.all(jnp.isfinite(x), axis=tuple(range(x.ndim - k, x.ndim)))  # noqa: E731
     converged = converged & finite(q, 1) & finite(t, 1) & finite(s, 0) & finite(rms, 0)
-    return q, t, s, rms, converged, degenerate, steps.astype(jnp.int32), cov
+    return q, t, s, rms, converged, degenerate, steps.astype(jnp.int32), cov, found
 
 
 # One compiled program per configuration (solver, loss, flags, shapes): called eagerly, the fit
 # would otherwise dispatch op by op, and the solvers' loops over fresh closures would compile
 # again on every call. Options that are not arrays (solver, loss, tolerances) are static.
 # On the CPU with XLA's loop emitters (`_compile`).
+# The program returns what the solvers found too (`_fit_iterative`'s rule needs it; a few numbers per
+# problem, and under a user's jit XLA drops them).
 _fit_jit = fit_jit(_fit)
+
+
+def _given(fn, found, options):
+    """The fit as a function of its data, given what its solvers found (`_solve(found=...)`): its
+    derivative is the fit's (the polish's implicit one), its program has no solver loop and no
+    eigen-solver."""
+    def fit(source, target, weights, init, loss_scale):
+        return _fit(fn, source, target, weights, init=init, loss_scale=loss_scale, found=found, **options)[0]
+
+    return fit
+
+
+def _linearized(fn, data, options):
+    """`(fit, pullback)` in one program: the solvers' search, and `jax.vjp` of the fit given its
+    answer (a nested jit: the pullback is one program, not one per op)."""
+    source, target, weights, init, loss_scale = data
+    result, found = _fit(fn, source, target, weights, init=init, loss_scale=loss_scale, **options)
+    given = _given(fn, found, options)
+    # in the data's and results' floats only: integer data and the flags have no tangent
+    live, rest = eqx.partition(data, eqx.is_inexact_array)
+    floats = lambda live: eqx.filter(given(*eqx.combine(live, rest)), eqx.is_inexact_array)  # noqa: E731
+    _, pullback = jax.vjp(jax.jit(floats), live)
+    return result, pullback
+
+
+@jax.jit
+def _transposed(pullback, floats, tangents):
+    """The pullback's transpose, the pushforward, at `tangents` (one program, traced once per
+    compiled fit: the pullback is a pytree of its residuals)."""
+    return jax.linear_transpose(pullback, floats)((tangents,))[0]
+
+
+def _pushforward(pullback, data, result, tangents):
+    """The fit's tangent: the pushforward at the float data's `tangents`, `float0` zeros for the
+    flags and step counts."""
+    live = eqx.filter(tangents, jax.tree.map(eqx.is_inexact_array, data))
+    floats, flags = eqx.partition(result, eqx.is_inexact_array)
+    zeros = jax.tree.map(lambda x: np.zeros(x.shape, jax.dtypes.float0), flags)
+    return eqx.combine(_transposed(pullback, floats, live), zeros)
+
+
+_linearized_jit = fit_jit(_linearized)
+
+
+def _fit_iterative(fn, source, target, weights, init, loss_scale, **options):
+    """An iterative fit whose derivative rule finds the answer in a top-level program.
+
+    The derivative of an iterative fit is the polish's at the solver's (constant) answer. An
+    eager `jax.grad` or `jax.jvp` through `_fit_jit` traced the whole fit under the
+    transformation, so its forward program (solver loop included) compiled with XLA's default
+    options, which JAX refuses to change for a program under a transformation (and for any
+    program differentiated: `jax.vjp` of a jit with options raises): most of the first call
+    (4.5 of 7.2 s for Levenberg–Marquardt). With concrete data (`_compile.runs_at_top_level`) the rule
+    runs one top-level program with the fits' options (`_linearized`: the search, the fit given
+    its answer, and its pullback's residuals), and returns the pullback's transpose applied to the
+    tangents (a linear program, compiled with the defaults). Traced (under `jit`, `vmap` of
+    batched data, or a second derivative), the rule differentiates the fit given its answer as
+    before. The same values and derivatives either way; forward and reverse mode.
+    """
+    @jax.custom_jvp
+    def fit(source, target, weights, init, loss_scale):
+        return _fit_jit(fn, source, target, weights, init=init, loss_scale=loss_scale, **options)[0]
+
+    @fit.defjvp
+    def derivative(data, tangents):
+        if runs_at_top_level(data, {}):
+            result, pullback = _linearized_jit.evaluated(fn, data, options)
+            return result, _pushforward(pullback, data, result, tangents)
+        source, target, weights, init, loss_scale = data
+        _, found = _fit_jit(fn, source, target, weights, init=init, loss_scale=loss_scale, **options)
+        return jax.jvp(_given(fn, found, options), data, tangents)
+
+    return fit(source, target, weights, init, loss_scale)
 
 
 def _check_options(fn, solver, weights, loss_scale, irls_steps, init):
@@ -323,9 +412,11 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
     irls_steps = _check_options("rotation", solver, weights, loss_scale, irls_steps, init)
     # `loss_scale` an array, not a static float: one compiled program for every value
     source, target, weights, init, loss_scale = as_arrays(source, target, weights, init, loss_scale)
-    return _fit_jit("rotation", source, target, weights, translation=False, scale=False, solver=solver, loss=loss,
-                loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
-                covariance=covariance, residuals=residuals, throw=throw)
+    options = dict(translation=False, scale=False, solver=solver, loss=loss, irls_steps=irls_steps,
+                   max_steps=max_steps, rtol=rtol, atol=atol, covariance=covariance, residuals=residuals, throw=throw)
+    if isinstance(solver, str) and solver == "closed":
+        return _fit_jit("rotation", source, target, weights, init=init, loss_scale=loss_scale, **options)[0]
+    return _fit_iterative("rotation", source, target, weights, init, loss_scale, **options)
 
 
 def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None, *, scale: bool = False,
@@ -349,9 +440,11 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
     irls_steps = _check_options("pose", solver, weights, loss_scale, irls_steps, init)
     # `loss_scale` an array, not a static float: one compiled program for every value
     source, target, weights, init, loss_scale = as_arrays(source, target, weights, init, loss_scale)
-    return _fit_jit("pose", source, target, weights, translation=True, scale=scale, solver=solver, loss=loss,
-                loss_scale=loss_scale, irls_steps=irls_steps, init=init, max_steps=max_steps, rtol=rtol, atol=atol,
-                covariance=covariance, residuals=residuals, throw=throw)
+    options = dict(translation=True, scale=scale, solver=solver, loss=loss, irls_steps=irls_steps,
+                   max_steps=max_steps, rtol=rtol, atol=atol, covariance=covariance, residuals=residuals, throw=throw)
+    if isinstance(solver, str) and solver == "closed":
+        return _fit_jit("pose", source, target, weights, init=init, loss_scale=loss_scale, **options)[0]
+    return _fit_iterative("pose", source, target, weights, init, loss_scale, **options)
 
 
 rotation.__doc__ += _COMMON_DOC

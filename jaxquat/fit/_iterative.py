@@ -130,8 +130,9 @@ def _run_jaxopt(residual, y0, args, solver, tol, max_steps, xtol):
     return y, state.error <= tol, state.iter_num
 
 
-def solve_one(source, target, w, q0, t0, s0, **opts):
-    """One problem (no batch axes), robust loss, per-point residuals: returns (q, t, s, converged, steps).
+def solve_one(source, target, w, q0, t0, s0, solved=None, **opts):
+    """One problem (no batch axes), robust loss, per-point residuals: returns (q, t, s, converged,
+    steps, solved), `solved` the solver's answer before the polish (given: not solved again).
 
     The chart is re-centred once at the first solution and the solve repeated (a two-trip loop:
     one copy of the solver's program): the second solve starts at (nearly) the optimum, costs a few
@@ -145,8 +146,8 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
         # which breaks its linear solve for float32 data: solve in float64, return float32.
         up = tuple(jnp.asarray(x, jnp.float64) for x in (source, target, w, q0, t0, s0))
         opts = dict(opts, loss_scale=jnp.asarray(opts["loss_scale"], jnp.float64))  # an array now, not a weak float
-        q, t, s, converged, steps = solve_one(*up, **opts)
-        return q.astype(dtype), t.astype(dtype), s.astype(dtype), converged, steps
+        q, t, s, converged, steps, solved = solve_one(*up, solved=solved, **opts)
+        return q.astype(dtype), t.astype(dtype), s.astype(dtype), converged, steps, solved
     # in units of the points' spread, so that the solvers' tolerances and the certificate mean the
     # same at every coordinate scale (as the compressed problem's residuals, `_solve_compressed`)
     unit = jax.lax.stop_gradient(_unit_length(source, target, w, opts["translation"]))
@@ -164,8 +165,10 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
         q, t, s, converged, more = _solve_in_chart(*fixed, q, t, s, **opts)
         return q, t, s, converged, steps + more
 
-    first = jax.lax.stop_gradient((q0, t0, s0)) + (jnp.zeros((), bool), jnp.zeros((), jnp.int32))
-    q, t, s, converged, steps = jax.lax.fori_loop(0, 2, solve, first)
+    if solved is None:
+        first = jax.lax.stop_gradient((q0, t0, s0)) + (jnp.zeros((), bool), jnp.zeros((), jnp.int32))
+        solved = jax.lax.fori_loop(0, 2, solve, first)
+    q, t, s, converged, steps = solved
     (q, t, s), converged = newton_polish((q, t, s), data, converged, opts["atol"], translation=opts["translation"],
                                          scale=opts["scale"], loss=opts["loss"])
     # a minimiser that ended above its start's cost (beyond rounding) did not find the minimum it started in
@@ -174,7 +177,7 @@ def solve_one(source, target, w, q0, t0, s0, **opts):
     cost = functools.partial(_cost, source=source, target=target, w=w, loss_scale=data[3], **opts)
     start = cost(q0, t0, s0)  # to rounding: a start at the optimum ends level with it
     converged = converged & (cost(q, t, s) <= start + _cost_rounding(start, w))
-    return q, t * unit, s, converged, steps
+    return q, t * unit, s, converged, steps, solved
 
 
 def _cost_rounding(cost, w):
@@ -566,8 +569,9 @@ def _iteration_tol(tol):
     return tol ** 0.5 if tol < 1 else tol
 
 
-def solve_compressed(m, q0, s0, degenerate, *, scale, solver, rtol, atol, max_steps):
-    """One problem from its moments `m` (no batch axes): returns (q, s, converged, steps).
+def solve_compressed(m, q0, s0, degenerate, *, scale, solver, rtol, atol, max_steps, solved=None):
+    """One problem from its moments `m` (no batch axes): returns (q, s, converged, steps, solved),
+    `solved` the solver's answer before the polish (given: not solved again).
 
     One solve from `q0` (the closed form, the optimum, or the user's `init`) at the iteration
     tolerance `_iteration_tol`, then the Newton polish (`_polish`). `converged`: the polished
@@ -582,33 +586,20 @@ def solve_compressed(m, q0, s0, degenerate, *, scale, solver, rtol, atol, max_st
         # optimistix 0.1.0 builds Levenberg–Marquardt's damping in float64 whenever x64 is on,
         # which breaks its linear solve for float32 data: solve in float64, return float32.
         up = lambda x: None if x is None else jnp.asarray(x, jnp.float64)  # noqa: E731
-        q, s, converged, steps = _solve_compressed(jax.tree.map(up, m), up(q0), up(s0), degenerate, collinear,
-                                                   scale=scale, solver=solver, rtol=rtol, atol=atol,
-                                                   max_steps=max_steps)
-        return q.astype(dtype), s.astype(dtype), converged, steps
+        q, s, converged, steps, solved = _solve_compressed(
+            jax.tree.map(up, m), up(q0), up(s0), degenerate, collinear, scale=scale, solver=solver, rtol=rtol,
+            atol=atol, max_steps=max_steps, solved=solved)
+        return q.astype(dtype), s.astype(dtype), converged, steps, solved
     return _solve_compressed(m, q0, s0, degenerate, collinear, scale=scale, solver=solver, rtol=rtol, atol=atol,
-                             max_steps=max_steps)
+                             max_steps=max_steps, solved=solved)
 
 
-def _solve_compressed(m, q0, s0, degenerate, collinear, *, scale, solver, rtol, atol, max_steps):
-    dtype = q0.dtype
-    low, x = jax.lax.stop_gradient(psd_factor_solve(m.caa, m.cab))  # constants to the solver; see _polish
+def _solve_compressed(m, q0, s0, degenerate, collinear, *, scale, solver, rtol, atol, max_steps, solved=None):
     fixed = jax.lax.stop_gradient(m)
-    q, s = jax.lax.stop_gradient((q0, s0))
-    # a start that is already stationary gets the trivial problem r = y (solved at once)
-    skip = _stationary_at(q, s, fixed, scale, atol, collinear)
-    # residuals in units of the points' spread √(s² tr Caa): the Jacobian is O(1), so the
-    # solvers' test on the change of the residuals `|Δr| ≤ atol + rtol |r|` means what their
-    # test on the step means, at any coordinate scale. In the points' units (|J| ≈ 10 at
-    # M = 100) it asked for 10× smaller steps and Levenberg–Marquardt still took up to 29 steps
-    # (see `_iteration_tol`); scaled, 8 on every problem, Dogleg and Gauss–Newton 5, BFGS ≤ 10.
-    spread = s * jnp.sqrt(jnp.trace(fixed.caa))
-    unit = 1.0 / jnp.where(spread > 0, spread, 1.0)
-    args = (skip, s, unit * (to_matrix(q) @ low), unit * x.T)
-    tols = (rtol, atol) if isinstance(solver, str) and solver.startswith("jaxopt") else (  # a gradient test
-        _iteration_tol(rtol), _iteration_tol(atol))
-    y, ok, steps = _run(_compressed_residual(scale), jnp.zeros(3 + scale, dtype), args, solver, *tols, max_steps)
-    q, s = _chart_quat(y[:3], q), s * jnp.exp(y[3]) if scale else s
+    if solved is None:
+        solved = _search_compressed(fixed, q0, s0, collinear, scale=scale, solver=solver, rtol=rtol, atol=atol,
+                                    max_steps=max_steps)
+    q, s, ok, steps = solved
     q, s = _polish(q, s, m, scale, ok, _iteration_tol(atol), collinear)
     # the answer is certified where it is stationary to atol (collinear data: along the directions
     # the data determine, `_newton`). The other degenerate data (a repeated top eigenvalue of Horn's
@@ -624,7 +615,28 @@ def _solve_compressed(m, q0, s0, degenerate, collinear, *, scale, solver, rtol, 
     step, definite, h = _newton(*point, fixed, scale, collinear)
     fallback = ok & degenerate & ~collinear & ~definite & no_negative_curvature(h) & (point[1] > 0)
     converged = (definite & (jnp.max(jnp.abs(step)) <= atol)) | fallback
-    return q, s, converged, steps
+    return q, s, converged, steps, solved
+
+
+def _search_compressed(m, q0, s0, collinear, *, scale, solver, rtol, atol, max_steps):
+    """The solver's run on the compressed problem from `(q0, s0)`, on constants: `(q, s, ok, steps)`."""
+    dtype = q0.dtype
+    low, x = psd_factor_solve(m.caa, m.cab)  # constants to the solver; see _polish
+    q, s = jax.lax.stop_gradient((q0, s0))
+    # a start that is already stationary gets the trivial problem r = y (solved at once)
+    skip = _stationary_at(q, s, m, scale, atol, collinear)
+    # residuals in units of the points' spread √(s² tr Caa): the Jacobian is O(1), so the
+    # solvers' test on the change of the residuals `|Δr| ≤ atol + rtol |r|` means what their
+    # test on the step means, at any coordinate scale. In the points' units (|J| ≈ 10 at
+    # M = 100) it asked for 10× smaller steps and Levenberg–Marquardt still took up to 29 steps
+    # (see `_iteration_tol`); scaled, 8 on every problem, Dogleg and Gauss–Newton 5, BFGS ≤ 10.
+    spread = s * jnp.sqrt(jnp.trace(m.caa))
+    unit = 1.0 / jnp.where(spread > 0, spread, 1.0)
+    args = (skip, s, unit * (to_matrix(q) @ low), unit * x.T)
+    tols = (rtol, atol) if isinstance(solver, str) and solver.startswith("jaxopt") else (  # a gradient test
+        _iteration_tol(rtol), _iteration_tol(atol))
+    y, ok, steps = _run(_compressed_residual(scale), jnp.zeros(3 + scale, dtype), args, solver, *tols, max_steps)
+    return _chart_quat(y[:3], q), s * jnp.exp(y[3]) if scale else s, ok, steps
 
 
 def covariance_one(q, t, s, source, target, w, *, translation, scale):
