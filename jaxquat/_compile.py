@@ -94,6 +94,12 @@ def runs_at_top_level(args, kwargs) -> bool:
         return True
     if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves((args, kwargs))):
         return False
+    return evaluated_context()
+
+
+def evaluated_context() -> bool:
+    """Whether the traces active here all end in evaluation: no staging trace (a `jit`'s) among
+    them, and no named axes (eager `grad`, `jvp`, `vmap` and the like, outside every `jit`)."""
     try:  # private: the chain of traces below this one, and the axis environment
         from jax._src import core
         from jax._src.interpreters.partial_eval import DynamicJaxprTrace

@@ -12,7 +12,7 @@ from jax.sharding import PartitionSpec as P
 from jaxtyping import ArrayLike
 
 from .._checks import check_nonnegative, check_positive
-from .._compile import runs_at_top_level
+from .._compile import evaluated_context, runs_at_top_level
 from .._safe import relative_weights
 from .._shapes import as_arrays, as_floats, batch_shape, check_last
 from .._sharding import batch_parallel, explicit_mesh_in_context, explicit_spec
@@ -299,8 +299,10 @@ def _fit_iterative(fn, source, target, weights, init, loss_scale, **options):
     runs one top-level program with the fits' options (`_linearized`: the search, the fit given
     its answer, and its pullback's residuals), and returns the pullback's transpose applied to the
     tangents (a linear program, compiled with the defaults). Traced (under `jit`, `vmap` of
-    batched data, or a second derivative), the rule differentiates the fit given its answer as
-    before. The same values and derivatives either way; forward and reverse mode.
+    batched data, or a second derivative), the rule is the fit's own derivative, as before. The
+    same values and derivatives either way (the polish's, at the same answer); forward and
+    reverse mode. Inside a user's `jit` the fit is called without the rule (its jvp-and-partial-
+    evaluation path traced 0.3-0.5 s slower under `jit(grad)` than JAX's direct linearisation).
     """
     @jax.custom_jvp
     def fit(source, target, weights, init, loss_scale):
@@ -311,9 +313,10 @@ def _fit_iterative(fn, source, target, weights, init, loss_scale, **options):
         if runs_at_top_level(data, {}):
             result, pullback = _linearized_jit.evaluated(fn, data, options)
             return result, _pushforward(pullback, data, result, tangents)
-        source, target, weights, init, loss_scale = data
-        _, found = _fit_jit(fn, source, target, weights, init=init, loss_scale=loss_scale, **options)
-        return jax.jvp(_given(fn, found, options), data, tangents)
+        # traced: the fit's own derivative, through its stop-gradients (one copy of the program;
+        # the fit and its answer-given twin traced both took 0.4-1.0 s more under `jit(grad)`)
+        whole = lambda s, t, w, i, c: _fit_jit(fn, s, t, w, init=i, loss_scale=c, **options)[0]  # noqa: E731
+        return jax.jvp(whole, data, tangents)
 
     return fit(source, target, weights, init, loss_scale)
 
@@ -414,7 +417,7 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
     source, target, weights, init, loss_scale = as_arrays(source, target, weights, init, loss_scale)
     options = dict(translation=False, scale=False, solver=solver, loss=loss, irls_steps=irls_steps,
                    max_steps=max_steps, rtol=rtol, atol=atol, covariance=covariance, residuals=residuals, throw=throw)
-    if isinstance(solver, str) and solver == "closed":
+    if (isinstance(solver, str) and solver == "closed") or not evaluated_context():  # `_fit_iterative`
         return _fit_jit("rotation", source, target, weights, init=init, loss_scale=loss_scale, **options)[0]
     return _fit_iterative("rotation", source, target, weights, init, loss_scale, **options)
 
@@ -442,7 +445,7 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
     source, target, weights, init, loss_scale = as_arrays(source, target, weights, init, loss_scale)
     options = dict(translation=True, scale=scale, solver=solver, loss=loss, irls_steps=irls_steps,
                    max_steps=max_steps, rtol=rtol, atol=atol, covariance=covariance, residuals=residuals, throw=throw)
-    if isinstance(solver, str) and solver == "closed":
+    if (isinstance(solver, str) and solver == "closed") or not evaluated_context():  # `_fit_iterative`
         return _fit_jit("pose", source, target, weights, init=init, loss_scale=loss_scale, **options)[0]
     return _fit_iterative("pose", source, target, weights, init, loss_scale, **options)
 
