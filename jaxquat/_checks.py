@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import evaluated_context
+
 
 def is_concrete(x) -> bool:
     """True for Python numbers, NumPy arrays and JAX arrays that are not being traced."""
@@ -29,9 +31,9 @@ def check_nonnegative(fn: str, name: str, x) -> None:
     propagates to NaN outputs, like any NaN input)."""
     if x is None or not is_concrete(x):
         return
-    if isinstance(x, jax.Array):
+    if isinstance(x, jax.Array) and evaluated_context():
         bad = bool(jnp.any(x < 0))
-    else:
+    else:  # NumPy, or a concrete array closed over inside a `jit` (where `jnp` stages: a tracer)
         bad = bool(np.any(np.asarray(x) < 0))
     if bad:
         flat = np.asarray(x).reshape(-1)

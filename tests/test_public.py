@@ -119,6 +119,21 @@ def test_concrete_value_checks_still_raise_before_tracing():
         jq.pose.resample(jnp.array([0.0, 0.0]), jq.pose.identity(2), 0.5)
 
 
+def test_concrete_weights_closed_over_inside_a_jit_are_checked_not_staged():
+    # a concrete JAX array of weights captured by a user's jit: the check once reduced it with jnp,
+    # which stages inside the jit, and bool() of the tracer raised TracerBoolConversionError
+    keys = jq.random(jax.random.key(0), 3)
+    src = jnp.asarray(np.random.default_rng(0).normal(size=(6, 3)), jnp.float32)
+    good, bad = jnp.ones(6).at[2].set(0.0), jnp.ones(6).at[2].set(-1.0)
+    good3, bad3 = good[:3], bad[:3]  # sliced outside the jit: concrete inside it
+    assert bool(jnp.all(jnp.isfinite(jax.jit(lambda t: jq.fit.pose(src, t, good).quaternion)(src))))
+    assert bool(jnp.all(jnp.isfinite(jax.jit(lambda k: jq.mean(k, good3))(keys))))
+    with pytest.raises(ValueError, match=r"jaxquat\.fit\.pose: `weights` must be non-negative"):
+        jax.jit(lambda t: jq.fit.pose(src, t, bad).quaternion)(src)
+    with pytest.raises(ValueError, match=r"jaxquat\.mean: `weights` must be non-negative"):
+        jax.jit(lambda k: jq.mean(k, bad3))(keys)
+
+
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="the options are XLA:CPU's")
 def test_eigen_solver_users_compile_top_level_calls_with_loop_emitters_and_run_in_every_context():
     # mean, from_matrix, from_9d, matrix_from_9d and pose.from_matrix compile top-level CPU calls
