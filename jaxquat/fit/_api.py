@@ -313,12 +313,20 @@ def _fit_iterative(fn, source, target, weights, init, loss_scale, **options):
         if runs_at_top_level(data, {}):
             result, pullback = _linearized_jit.evaluated(fn, data, options)
             return result, _pushforward(pullback, data, result, tangents)
-        # traced: the fit's own derivative, through its stop-gradients (one copy of the program;
-        # the fit and its answer-given twin traced both took 0.4-1.0 s more under `jit(grad)`)
+        # traced: the fit's own derivative, through its stop-gradients (one copy of the program:
+        # the fit and its answer-given twin, both traced, took 0.4-1.0 s longer to trace)
         whole = lambda s, t, w, i, c: _fit_jit(fn, s, t, w, init=i, loss_scale=c, **options)[0]  # noqa: E731
         return jax.jvp(whole, data, tangents)
 
     return fit(source, target, weights, init, loss_scale)
+
+
+def _call(fn, source, target, weights, init, loss_scale, options):
+    """The fit's program; for an iterative solver outside every `jit`, behind the eager derivative
+    rule (`_fit_iterative`)."""
+    if (isinstance(options["solver"], str) and options["solver"] == "closed") or not evaluated_context():
+        return _fit_jit(fn, source, target, weights, init=init, loss_scale=loss_scale, **options)[0]
+    return _fit_iterative(fn, source, target, weights, init, loss_scale, **options)
 
 
 def _check_options(fn, solver, weights, loss_scale, irls_steps, init):
@@ -417,9 +425,7 @@ def rotation(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = N
     source, target, weights, init, loss_scale = as_arrays(source, target, weights, init, loss_scale)
     options = dict(translation=False, scale=False, solver=solver, loss=loss, irls_steps=irls_steps,
                    max_steps=max_steps, rtol=rtol, atol=atol, covariance=covariance, residuals=residuals, throw=throw)
-    if (isinstance(solver, str) and solver == "closed") or not evaluated_context():  # `_fit_iterative`
-        return _fit_jit("rotation", source, target, weights, init=init, loss_scale=loss_scale, **options)[0]
-    return _fit_iterative("rotation", source, target, weights, init, loss_scale, **options)
+    return _call("rotation", source, target, weights, init, loss_scale, options)
 
 
 def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None, *, scale: bool = False,
@@ -445,9 +451,7 @@ def pose(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None,
     source, target, weights, init, loss_scale = as_arrays(source, target, weights, init, loss_scale)
     options = dict(translation=True, scale=scale, solver=solver, loss=loss, irls_steps=irls_steps,
                    max_steps=max_steps, rtol=rtol, atol=atol, covariance=covariance, residuals=residuals, throw=throw)
-    if (isinstance(solver, str) and solver == "closed") or not evaluated_context():  # `_fit_iterative`
-        return _fit_jit("pose", source, target, weights, init=init, loss_scale=loss_scale, **options)[0]
-    return _fit_iterative("pose", source, target, weights, init, loss_scale, **options)
+    return _call("pose", source, target, weights, init, loss_scale, options)
 
 
 rotation.__doc__ += _COMMON_DOC
