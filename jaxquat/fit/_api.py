@@ -322,11 +322,14 @@ def _fit_iterative(fn, source, target, weights, init, loss_scale, **options):
 
 
 def _call(fn, source, target, weights, init, loss_scale, options):
-    """The fit's program; for an iterative solver outside every `jit`, behind the eager derivative
-    rule (`_fit_iterative`)."""
-    if (isinstance(options["solver"], str) and options["solver"] == "closed") or not evaluated_context():
-        return _fit_jit(fn, source, target, weights, init=init, loss_scale=loss_scale, **options)[0]
-    return _fit_iterative(fn, source, target, weights, init, loss_scale, **options)
+    """The fit's program; for an iterative solver under an eager transformation (a tracer among the
+    data, outside every `jit`), behind the eager derivative rule (`_fit_iterative`). A plain call
+    skips the rule: building and binding it cost ~0.25 ms of a ~0.7 ms eager 16 x 30 fit."""
+    data = (source, target, weights, init, loss_scale)
+    closed = isinstance(options["solver"], str) and options["solver"] == "closed"
+    if closed or not any(isinstance(x, jax.core.Tracer) for x in data) or not evaluated_context():
+        return _fit_jit(fn, *data[:3], init=init, loss_scale=loss_scale, **options)[0]
+    return _fit_iterative(fn, *data, **options)
 
 
 def _check_options(fn, solver, weights, loss_scale, irls_steps, init):
