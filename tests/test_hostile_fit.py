@@ -738,6 +738,34 @@ def test_trajectory_fit_flags_keys_the_observations_do_not_determine():
     assert np.isnan(float(res.rms)) and np.all(np.isnan(np.asarray(res.keys[:2])))
 
 
+@pytest.mark.parametrize("method, loss, keys", [("slerp", None, 2), ("spline", "cauchy", 3)])
+def test_a_trajectory_fit_started_at_a_saddle_is_not_converged(dtype, method, loss, keys):
+    # Regression: keys started 180° off about a principal axis of their observations sit at a
+    # stationary point that is no minimum (Wahba's saddles and maximum); the Gauss–Newton
+    # certificate (JᵀJ is never indefinite) reported converged=True there, rms 4 on exact data.
+    # (A given start takes the curvature test; the default one, each key's closed-form fit, skips it.)
+    # Observations at the key times only: each key is the interpolant there, so the problem splits
+    # into one Wahba problem per key, whose stationary points are known.
+    axes = np.diag([1.0, 2.0, 3.0])  # the points' second moment is diagonal, distinct entries
+    src = np.tile(np.concatenate([axes, -axes]), (keys, 1))
+    key_times = jnp.arange(keys, dtype=dtype)
+    times = jnp.asarray(np.repeat(np.arange(keys), 6), dtype)
+    truth = jq.from_axis_angle(jnp.asarray([0.3, -0.5, 0.8], dtype), jnp.asarray(0.7, dtype))
+    tgt = jq.rotate(truth, jnp.asarray(src, dtype))
+    fit = jax.jit(functools.partial(jq.fit.trajectory, method=method, loss=loss))
+    good = fit(key_times, times, src, tgt)
+    assert bool(good.converged) and float(jnp.max(jq.angle_between(good.keys, truth))) < 1e-5
+    # a given start 0.4 rad off: the curvature test passes at the minimum it reaches
+    near = jq.multiply(truth, jq.from_axis_angle(jnp.asarray([0.2, 0.1, -0.3], dtype), jnp.asarray(0.4, dtype)))
+    good = fit(key_times, times, src, tgt, init=jnp.tile(near, (keys, 1)))
+    assert bool(good.converged) and float(jnp.max(jq.angle_between(good.keys, truth))) < 1e-5
+    for axis in np.eye(3):
+        flipped = jq.multiply(truth, jq.from_axis_angle(jnp.asarray(axis, dtype), jnp.asarray(np.pi, dtype)))
+        res = fit(key_times, times, src, tgt, init=jnp.tile(flipped, (keys, 1)))
+        assert float(res.rms) > 1.0, axis  # the solver stayed at the stationary point: not the optimum (rms 0) ...
+        assert not bool(res.converged), axis  # ... and says so
+
+
 def test_trajectory_fit_unsorted_keys_and_shape_errors():
     # Regressions: fit.trajectory reported converged=True on unsorted key times; zero
     # observations raised IndexError; a length mismatch named fit.rotation and internal shapes.

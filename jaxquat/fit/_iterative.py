@@ -364,7 +364,8 @@ def gauss_newton_polish(residual, y, args, converged, atol, steps=6):
     (`newton_polish`), one fit compiled 3x the program (6 s -> 16-20 s). The Gauss–Newton
     matrix needs one forward-mode Jacobian, the program the solver already runs; its step
     vanishes where the gradient does, so it polishes and certifies the same optimum (a saddle
-    is not told apart: no curvature test). It converges linearly where residuals are large
+    is not told apart: `fit.trajectory` tests the curvature apart, `_no_negative_curvature`).
+    It converges linearly where residuals are large
     (robust fits with outliers: ~0.15 per step, so the last step of a converged solve can sit just
     above atol, hence √atol there). Derivatives stay the solver's.
     """

@@ -18,7 +18,7 @@ from . import _robust
 from ._api import rotation
 from ._closed import coordinate_unit, power_of_two
 from ._compile import fit_jit
-from ._iterative import _chart_quat, _exp_chart, _sqrt_weight, gauss_newton_polish
+from ._iterative import _chart_quat, _exp_chart, _hessian_solver, _sqrt_weight, gauss_newton_polish
 
 
 class TrajectoryResult(eqx.Module):
@@ -75,7 +75,12 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
         observations by implicit differentiation (valid where `converged`). The keys are polished by
         Gauss–Newton steps at the solver's answer; `converged` means the last step is ≤ `atol`,
         or ≤ √atol where Levenberg–Marquardt converged too (where JᵀJ is positive definite;
-        elsewhere, Levenberg–Marquardt's own test). Float32 data
+        elsewhere, Levenberg–Marquardt's own test). With `init` given, also that the
+        objective's Hessian there has no negative curvature (central differences of its
+        gradient): a start at a saddle or a maximum (keys 180° off about a principal axis of
+        their observations) stays there, and is unconverged. The default start, each key's
+        closed-form fit (the minimum of its own observations), skips the test, which adds a
+        reverse-mode program (first call +25–45 % at K = 10 and 50). Float32 data
         with x64 enabled are solved in float64 (float64 tolerances) and rounded back.
     """
     key_times, times, source, target, weights, init = as_arrays(key_times, times, source, target, weights, init)
@@ -91,6 +96,27 @@ def trajectory(key_times: ArrayLike, times: ArrayLike, source: ArrayLike, target
     loss_scale, smoothness = as_arrays(loss_scale, smoothness)
     return _trajectory_jit(key_times, times, source, target, weights, init=init, method=method, smoothness=smoothness,
                            loss=loss, loss_scale=loss_scale, max_steps=max_steps, rtol=rtol, atol=atol)
+
+
+def _no_negative_curvature(residual, y0, args):
+    """Whether `½ ‖r(y)‖²` has no negative curvature at `y0` (values only).
+
+    The Gauss–Newton certificate's `JᵀJ` is positive semi-definite everywhere, so a saddle or a
+    maximum of the objective (keys 180° off about a principal axis of their observations) passed
+    it with `converged=True`. The Hessian here is central differences of the reverse-mode gradient
+    (`2·3K` gradients in one `vmap`, step `eps^⅓` in the chart: error ~`eps^⅔`, far below the
+    test's `3K √eps max |λ|` margin), tested as the Gauss–Newton matrix is (`_hessian_solver`). One
+    reverse pass per direction: the exact Hessian's forward-over-reverse program through
+    `interpolate` compiled 3x the fit (`gauss_newton_polish`).
+    """
+    y0, args = jax.lax.stop_gradient((y0, args))
+    grad = jax.grad(lambda y: 0.5 * jnp.sum(residual(y, args) ** 2))
+    h = float(jnp.finfo(y0.dtype).eps) ** (1 / 3)
+    eye = jnp.eye(y0.shape[0], dtype=y0.dtype)
+    g = jax.vmap(grad)(y0[None, :] + h * jnp.concatenate([eye, -eye]))
+    half = y0.shape[0]
+    hess = (g[:half] - g[half:]) / (2 * h)
+    return _hessian_solver(0.5 * (hess + hess.T))[2]
 
 
 def _shaped(key_times, times, source, target, weights, init):
@@ -178,6 +204,14 @@ def _trajectory_jit(key_times, times, source, target, weights, *, init, method, 
                                                    jnp.zeros_like(y0), args, sol.result == optx.RESULTS.successful,
                                                    atol)
     keys = found + jax.lax.stop_gradient(_chart_quat(d.reshape(-1, 3), found) - found)
+    # A stationary point that is no minimum passes the Gauss–Newton certificate (JᵀJ is never
+    # indefinite). The solver stays at one only if it starts there, which a given `init` can (keys
+    # 180° off about a principal axis of their observations); the default start (each key's
+    # closed-form fit) is none, and the test costs a reverse-mode program through `interpolate`
+    # (first call +25-45 %, K = 10 and 50): only given starts take it.
+    if init is not None:
+        converged = converged & _no_negative_curvature(residual_at(jax.lax.stop_gradient(keys), _chart_quat), y0,
+                                                       args)
     q = interpolate(key_times, keys, times, method=method)
     e = jnp.sum((rotate(q, source) - target) ** 2, axis=-1)
     wsum = jnp.sum(weights)
