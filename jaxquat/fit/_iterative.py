@@ -365,9 +365,9 @@ def gauss_newton_polish(residual, y, args, converged, atol, steps=6):
     matrix needs one forward-mode Jacobian, the program the solver already runs; its step
     vanishes where the gradient does, so it polishes and certifies the same optimum (a saddle
     is not told apart: `fit.trajectory` tests the curvature apart, `_no_negative_curvature`).
-    It converges linearly where residuals are large
-    (robust fits with outliers: ~0.15 per step, so the last step of a converged solve can sit just
-    above atol, hence √atol there). Derivatives stay the solver's.
+    It converges linearly where residuals are large (robust fits with outliers: ~0.15 per step,
+    so the last step of a converged solve can sit just above atol, hence √atol there).
+    Derivatives stay the solver's.
     """
     y, args = jax.lax.stop_gradient((y, args))
 
